@@ -1,0 +1,30 @@
+# Two commands do all the set-up on a fresh machine with Python >= 3.10 and make:
+#   make run   - the main job (the daemon on the simulated ODIN)
+#   make test  - lint and the whole test suite
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed-stamp
+
+.PHONY: run test lint bench clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+run: $(STAMP)
+	$(BIN)/uvmsd sim --scenario reach
+
+lint: $(STAMP)
+	$(BIN)/ruff check uvmsd drivers sim tests
+
+test: lint
+	$(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/uvmsd bench model
+
+clean:
+	rm -rf $(VENV) build *.egg-info

@@ -1,0 +1,1 @@
+"""Hardware drivers: MAVLink (vehicle) and CAN (joints)."""

@@ -1,0 +1,185 @@
+"""Build the immutable UVMS model from a plant description (DESIGN.md sections 2-3).
+
+The rigid multibody system goes to Pinocchio: a free-flyer root whose velocity is the body-fixed
+``nu`` (Pinocchio's free-flyer velocity is the body twist in body axes) and one revolute joint per
+distal DH row. Hydrodynamics is kept beside it as stacked per-body arrays (added mass, damping at
+each centre of buoyancy) that :mod:`uvmsd.model.dynamics` applies through body Jacobians.
+Buoyancy is a second Pinocchio model of the same tree whose bodies carry mass ``-rho V`` at their
+centres of buoyancy, so that its generalized gravity is the buoyancy term of ``g`` (Eq. 39).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from ..errors import ModelError
+from .kinematics import dh_tail, rot_z
+from .spatial import motion_transform
+
+_HYDRO_EPS = 0.0  # a body is "hydrodynamic" when any added-mass or damping entry is non-zero
+
+
+@dataclass(frozen=True, eq=False)
+class UvmsModel:
+    """The fixed part of the model; build with :func:`build_model`, share between threads.
+
+    Attributes name the frames: ``link_frames[i]`` is DH frame i+1, ``tool_frame`` the tool
+    point; ``hydro_frames`` the centre-of-buoyancy frame of each hydrodynamic body (``-1`` for
+    the vehicle, whose body Jacobian is constant).
+    """
+
+    plant: Any
+    n: int
+    rigid: pin.Model
+    buoyancy: pin.Model
+    tool_frame: int
+    link_frames: tuple[int, ...]
+    hydro_frames: tuple[int, ...]
+    hydro_added_mass: np.ndarray  # (N, 6, 6) at each CB, body axes
+    hydro_added_mass_blockdiag: np.ndarray  # (6N, 6N)
+    hydro_linear_damping: np.ndarray  # (6N,) stacked per body
+    hydro_quadratic_damping: np.ndarray  # (6N,)
+    vehicle_cb_jacobian: np.ndarray  # (6, nv) constant local Jacobian of the vehicle's CB
+    current: np.ndarray  # (3,) inertial NED, m/s
+    has_current: bool
+    q_min: np.ndarray
+    q_max: np.ndarray
+    qdot_max: np.ndarray
+    tau_max: np.ndarray
+
+    @property
+    def nv(self) -> int:
+        """Number of quasi-velocities ``6 + n``."""
+        return 6 + self.n
+
+    @property
+    def nq(self) -> int:
+        """Size of Pinocchio's configuration ``[x y z qx qy qz qw q_1..q_n]``."""
+        return 7 + self.n
+
+
+
+def _se3(T: np.ndarray) -> pin.SE3:
+    return pin.SE3(np.array(T[:3, :3]), np.array(T[:3, 3]))
+
+
+def _rigid_inertia(body: Any) -> pin.Inertia:
+    return pin.Inertia(
+        float(body.mass), np.array(body.center_of_gravity, float), np.array(body.inertia, float)
+    )
+
+
+def _buoyant_point(rho: float) -> Callable[[Any], pin.Inertia]:
+    def inertia(body: Any) -> pin.Inertia:
+        return pin.Inertia(
+            -rho * float(body.volume), np.array(body.center_of_buoyancy, float), np.zeros((3, 3))
+        )
+
+    return inertia
+
+
+def _add_frame(model: pin.Model, name: str, joint: int, placement: pin.SE3) -> int:
+    # append_inertia=False: a frame must not add (zero) inertia to its joint
+    return model.addFrame(pin.Frame(name, joint, 0, placement, pin.FrameType.OP_FRAME), False)
+
+
+def _tree(plant: Any, inertia_of: Callable[[Any], pin.Inertia]) -> pin.Model:
+    """The kinematic tree with one body per joint; ``inertia_of(body)`` in the body's frame."""
+    env, vehicle, arm = plant.environment, plant.vehicle, plant.manipulator
+    model = pin.Model()
+    model.gravity = pin.Motion(np.array([0.0, 0.0, float(env.gravity), 0.0, 0.0, 0.0]))
+    parent = model.addJoint(0, pin.JointModelFreeFlyer(), pin.SE3.Identity(), "vehicle")
+    # one body per joint: set the inertia instead of appendBodyToJoint, whose merge of inertias
+    # divides by max(total mass, eps) and so breaks the negative buoyancy masses
+    model.inertias[parent] = inertia_of(vehicle)
+    _add_frame(model, "vehicle", parent, pin.SE3.Identity())
+    previous_tail = np.asarray(arm.mount.homogeneous, float)
+    for link in arm.links:
+        placement = previous_tail @ rot_z(float(link.dh.theta_offset))
+        joint = model.addJoint(parent, pin.JointModelRZ(), _se3(placement), link.name)
+        tail = dh_tail(float(link.dh.a), float(link.dh.alpha), float(link.dh.d))
+        model.inertias[joint] = inertia_of(link).se3Action(_se3(tail))
+        _add_frame(model, link.name + "_dh", joint, _se3(tail))
+        parent, previous_tail = joint, tail
+    tool = previous_tail @ np.asarray(arm.end_effector.homogeneous, float)
+    _add_frame(model, "tool", parent, _se3(tool))
+    return model
+
+
+def _is_hydrodynamic(body: Any) -> bool:
+    return bool(
+        np.any(np.abs(body.added_mass) > _HYDRO_EPS)
+        or np.any(np.abs(body.linear_damping) > _HYDRO_EPS)
+        or np.any(np.abs(body.quadratic_damping) > _HYDRO_EPS)
+    )
+
+
+def build_model(plant: Any) -> UvmsModel:
+    """Build the model of a plant (``uvmsd.config.Plant``: environment, vehicle, manipulator)."""
+    links = tuple(plant.manipulator.links)
+    if not links:
+        raise ModelError("the manipulator needs at least one link")
+    rho = float(plant.environment.water_density)
+    rigid = _tree(plant, _rigid_inertia)
+    buoyancy = _tree(plant, _buoyant_point(rho))
+    n = len(links)
+    nv = 6 + n
+
+    link_frames = tuple(rigid.getFrameId(link.name + "_dh") for link in links)
+    hydro_frames: list[int] = []
+    added, lin, quad = [], [], []
+    vehicle = plant.vehicle
+    X_cb = motion_transform(np.eye(3), np.asarray(vehicle.center_of_buoyancy, float))
+    vehicle_cb_jacobian = np.zeros((6, nv))
+    vehicle_cb_jacobian[:, :6] = X_cb
+    bodies = [(vehicle, -1)]
+    for link, frame in zip(links, link_frames):
+        bodies.append((link, frame))
+    for body, dh_frame in bodies:
+        if not _is_hydrodynamic(body):
+            continue
+        if dh_frame < 0:
+            hydro_frames.append(-1)
+        else:
+            f = rigid.frames[dh_frame]
+            cb = f.placement * pin.SE3(np.eye(3), np.asarray(body.center_of_buoyancy, float))
+            name = rigid.names[f.parentJoint] + "_cb"
+            hydro_frames.append(_add_frame(rigid, name, f.parentJoint, cb))
+        added.append(np.asarray(body.added_mass, float))
+        lin.append(np.asarray(body.linear_damping, float))
+        quad.append(np.asarray(body.quadratic_damping, float))
+    N = len(hydro_frames)
+    current = np.array(plant.environment.current, float).reshape(3)
+    added_arr = np.array(added).reshape(N, 6, 6)
+    blockdiag = np.zeros((6 * N, 6 * N))
+    for k in range(N):
+        blockdiag[6 * k : 6 * k + 6, 6 * k : 6 * k + 6] = added_arr[k]
+
+    def limits(attr: str) -> np.ndarray:
+        return np.array([float(getattr(link.joint, attr)) for link in links])
+
+    return UvmsModel(
+        plant=plant,
+        n=n,
+        rigid=rigid,
+        buoyancy=buoyancy,
+        tool_frame=rigid.getFrameId("tool"),
+        link_frames=link_frames,
+        hydro_frames=tuple(hydro_frames),
+        hydro_added_mass=added_arr,
+        hydro_added_mass_blockdiag=blockdiag,
+        hydro_linear_damping=np.array(lin).reshape(6 * N),
+        hydro_quadratic_damping=np.array(quad).reshape(6 * N),
+        vehicle_cb_jacobian=vehicle_cb_jacobian,
+        current=current,
+        has_current=bool(np.any(current != 0.0)),
+        q_min=limits("min"),
+        q_max=limits("max"),
+        qdot_max=limits("max_velocity"),
+        tau_max=limits("max_torque"),
+    )
