@@ -7,8 +7,7 @@ from typing import Any
 import numpy as np
 
 from .errors import UvmsError
-from .model import ModelData, UvmsModel, configuration, evaluate
-from .model import terms
+from .model import ModelData, UvmsModel, configuration, evaluate, terms
 
 _STATE_KEYS = {"eta": 6, "nu": 6}
 

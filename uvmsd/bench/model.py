@@ -76,7 +76,7 @@ def run(plant: Any, calls: int = 20000, scaling: tuple[int, ...] = (4, 6, 8, 12)
 def markdown(result: dict) -> str:
     """The README table of a result."""
     lines = [
-        "| arm links | DOF | evaluate median (µs) | p99 (µs) | bare Pinocchio median (µs) | ratio |",
+        "| arm links | DOF | evaluate median (µs) | p99 (µs) | bare Pinocchio (µs) | ratio |",
         "|---|---|---|---|---|---|",
     ]
     for row in result["scaling"]:

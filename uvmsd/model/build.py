@@ -137,9 +137,7 @@ def build_model(plant: Any) -> UvmsModel:
     X_cb = motion_transform(np.eye(3), np.asarray(vehicle.center_of_buoyancy, float))
     vehicle_cb_jacobian = np.zeros((6, nv))
     vehicle_cb_jacobian[:, :6] = X_cb
-    bodies = [(vehicle, -1)]
-    for link, frame in zip(links, link_frames):
-        bodies.append((link, frame))
+    bodies = [(vehicle, -1), *zip(links, link_frames, strict=True)]
     for body, dh_frame in bodies:
         if not _is_hydrodynamic(body):
             continue

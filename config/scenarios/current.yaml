@@ -1,0 +1,12 @@
+# current: station keeping in a 0.2 m/s current. A passive vehicle would drift away with the
+# water, so the vehicle's P-type controller (Eq. 48) holds its pose through the thrusters while
+# the arm holds the tool in the inertial frame (Eq. 53 with the K_v term in h*).
+purpose: station keeping in a 0.2 m/s current with the vehicle P controller (Eq. 48)
+duration: 20.0
+seed: 5
+current: [0.2, 0.0, 0.0]                # m/s, NED: from the south, flowing north
+vehicle_gain: [300, 300, 300, 60, 60, 60]   # K_v, N/m and N m/rad
+initial:
+  q: [0.0, -1.6, 1.2, 0.0, -0.8, 0.0]
+reference:
+  kind: hold

@@ -1,0 +1,13 @@
+# reach: the tool moves to a point 0.3 m away (a minimum-jerk move of 1.5 s) and holds it.
+# Passive vehicle, no disturbance but the sensing noise: shows that the operational-space loop
+# converges on a floating base (the vehicle recoils as the arm moves) and settles on the target.
+purpose: tool step to a point 0.3 m away on a passive vehicle; convergence and settling
+duration: 8.0
+seed: 1
+initial:
+  q: [0.0, -1.6, 1.2, 0.0, -0.8, 0.0]   # rad: arm forward and below the sphere
+reference:
+  kind: move
+  start: 1.0                            # s
+  offset: [0.1, 0.2, -0.2]              # m, NED, |offset| = 0.3 m
+  duration: 1.5                         # s

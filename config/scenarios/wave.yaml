@@ -1,0 +1,17 @@
+# wave: a periodic external wrench on the vehicle (zero net impulse over a period) moves the
+# passive ODIN by about +-0.1 m in surge and heave while the tool must hold its pose in the
+# inertial frame. A fixed-base controller holds the tool still in the moving vehicle frame, so
+# its tool error is the vehicle motion; the two-time-scale controller compensates it with the
+# arm, using the vehicle state only at the simulated MAVLink rates and noise.
+purpose: hold the tool still in the inertial frame while waves move the passive vehicle
+duration: 20.0
+seed: 4
+initial:
+  q: [0.0, -1.6, 1.2, 0.0, -0.8, 0.0]
+reference:
+  kind: hold
+disturbance:
+  # peak-to-peak displacement 2 F / (m_eff w^2) with m_eff ~ 160 kg (vehicle, added mass and
+  # arm) and w = 2 pi / 6 s: 17.5 N gives ~ +-0.1 m
+  wave_force: [17.5, 0.0, 12.0]         # N, NED
+  wave_period: 6.0                      # s

@@ -1,0 +1,121 @@
+"""Scripted scenarios (`config/scenarios/*.yaml`): initial state, tool reference, disturbance.
+
+A scenario file is strict like the config (the same engine: unknown keys are errors with
+file:line). The tool reference is given relative to the tool pose at the start, in the inertial
+frame, and turned into a :mod:`uvmsd.trajectory` by :func:`trajectory`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from .config.engine import Issue, Section, array, param, parse_yaml, section
+from .errors import ConfigError
+from .trajectory import Hold, Move, Periodic, Trajectory, _exp_so3
+
+SCENARIO_DIR = Path(__file__).resolve().parent.parent / "config" / "scenarios"
+_PLANES = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}
+
+
+@section
+class Initial(Section):
+    """Where the run starts."""
+
+    q: tuple[float, ...] = param((), doc="joint posture, rad (default: all zero)")
+    eta: np.ndarray = array(6, default=0.0, doc="vehicle pose [x y z roll pitch yaw], m, rad")
+    equilibrium: bool = param(
+        True, doc="start the passive vehicle at the attitude where the arm's static moment and "
+        "the vehicle's righting moment balance (roll and pitch of eta are then ignored)"
+    )
+
+
+@section
+class Reference(Section):
+    """The tool reference, relative to the initial tool pose, inertial frame."""
+
+    kind: Literal["hold", "move", "circle", "swing"] = param("hold")
+    start: float = param(1.0, ge=0, unit="s", doc="when the motion starts")
+    offset: np.ndarray = array(3, default=0.0, unit="m", doc="move: target - initial tool point")
+    rotation: np.ndarray = array(3, default=0.0, unit="rad", doc="move: rotation vector")
+    duration: float = param(2.0, gt=0, unit="s", doc="move: minimum-jerk duration")
+    radius: float = param(0.1, gt=0, unit="m", doc="circle radius")
+    plane: Literal["xy", "xz", "yz"] = param("xy", doc="circle plane (inertial axes)")
+    amplitude: np.ndarray = array(3, default=0.0, unit="m", doc="swing amplitude per axis")
+    frequency_hz: float = param(0.2, gt=0, unit="Hz", doc="circle/swing frequency")
+    ramp: float = param(1.0, ge=0, unit="s", doc="circle/swing: smooth ramp-in time")
+
+
+@section
+class Disturbance(Section):
+    """External forces on the vehicle (the current is in ``current``)."""
+
+    wave_force: np.ndarray = array(3, default=0.0, unit="N", doc="periodic force amplitude, NED")
+    wave_moment: np.ndarray = array(3, default=0.0, unit="N m", doc="periodic moment, body")
+    wave_period: float = param(6.0, gt=0, unit="s", doc="period of the wave wrench")
+    random_force: float = param(0.0, ge=0, unit="N", doc="sigma of a band-limited random force")
+
+
+@section
+class Scenario(Section):
+    """One scripted run."""
+
+    purpose: str = param(doc="what the scenario shows")
+    duration: float = param(20.0, gt=0, unit="s")
+    seed: int = param(1, ge=0, doc="noise and disturbance seed")
+    current: np.ndarray | None = param(None, shape=(3,), unit="m/s", doc="overrides the config")
+    vehicle_gain: np.ndarray | None = param(
+        None, shape=(6,), ge=0, doc="K_v of Eq. 48 (station keeping); default: the config's"
+    )
+    initial: Initial = param(factory=Initial)
+    reference: Reference = param(factory=Reference)
+    disturbance: Disturbance = param(factory=Disturbance)
+    name: str = param("", yaml=False)
+
+    def validate(self) -> Iterator[Issue]:
+        if self.reference.kind == "swing" and not np.any(self.reference.amplitude):
+            yield Issue(("reference", "amplitude"), "a non-zero swing amplitude", "zeros")
+
+
+def scenario_names() -> list[str]:
+    """The scenarios shipped in ``config/scenarios``."""
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml"))
+
+
+def load_scenario(name_or_path: str) -> Scenario:
+    """A shipped scenario by name, or a scenario file by path."""
+    path = Path(name_or_path)
+    if not path.suffix:
+        path = SCENARIO_DIR / f"{name_or_path}.yaml"
+    if not path.exists():
+        known = ", ".join(scenario_names())
+        raise ConfigError([f"{path}: no such scenario (shipped: {known})"])
+    scenario = parse_yaml(Scenario, path.read_text(), str(path))
+    object.__setattr__(scenario, "name", path.stem)
+    return scenario
+
+
+def trajectory(ref: Reference, p0: np.ndarray, R0: np.ndarray) -> Trajectory:
+    """The reference trajectory starting from the initial tool pose ``(p0, R0)`` (NED)."""
+    if ref.kind == "hold":
+        return Hold(p0.copy(), R0.copy())
+    if ref.kind == "move":
+        R1 = _exp_so3(np.asarray(ref.rotation)) @ R0
+        return Move(p0.copy(), R0.copy(), p0 + ref.offset, R1, ref.start, ref.duration)
+    axes = np.eye(3)
+    i, j = _PLANES[ref.plane]
+    return Periodic(
+        ref.kind,
+        p0.copy(),
+        R0.copy(),
+        ref.start,
+        ref.frequency_hz,
+        ref.ramp,
+        radius=ref.radius,
+        e1=axes[i],
+        e2=axes[j],
+        amplitude=np.asarray(ref.amplitude, float),
+    )
