@@ -1,3 +1,3 @@
-"""uvmsd: two-time-scale active damping control daemon for underwater vehicle-manipulator systems."""
+"""uvmsd: two-time-scale active damping control daemon for underwater vehicle-manipulators."""
 
 __version__ = "0.1.0"

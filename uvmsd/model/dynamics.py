@@ -109,10 +109,9 @@ def evaluate(model: UvmsModel, data: ModelData, qpin: np.ndarray, mu: np.ndarray
             Jd[6 * k : 6 * k + 6] = pin.getFrameJacobianTimeVariation(rigid, pd, frame, _LOCAL)
 
     M = data.M
-    M[:] = pd.M
+    np.add(pd.M, J.T @ (model.hydro_added_mass_blockdiag @ J), out=M)
     flat = data._Mh.reshape(-1)
-    flat[data._lower] = flat[data._upper]
-    M += J.T @ (model.hydro_added_mass_blockdiag @ J)
+    flat[data._lower] = flat[data._upper]  # mirror last: exactly symmetric
 
     g_buoyancy = pin.computeGeneralizedGravity(model.buoyancy, data.pin_buoyancy, qpin)
     np.add(pd.g, g_buoyancy, out=data.g)
