@@ -92,16 +92,25 @@ def evaluate(model: UvmsModel, data: ModelData, qpin: np.ndarray, mu: np.ndarray
     Real-time: allocates only numpy temporaries. ``qpin`` is the Pinocchio configuration (see
     :func:`configuration`), ``mu = [nu; qdot]`` (body-fixed, rad/s). Eqs. 25, 36, 46-47, 53.
     """
-    rigid, pd = model.rigid, data.pin
-    pin.computeAllTerms(rigid, pd, qpin, mu)
-    pin.computeJointJacobiansTimeVariation(rigid, pd, qpin, mu)
-    tool = model.tool_frame
+    dynamics(model, data, qpin, mu)
+    rigid, pd, tool = model.rigid, data.pin, model.tool_frame
     data.J_e[:] = pin.getFrameJacobian(rigid, pd, tool, _LWA)
     data.Jdot_mu_e[:] = pin.getFrameJacobianTimeVariation(rigid, pd, tool, _LWA) @ mu
     oMe = pin.updateFramePlacement(rigid, pd, tool)
     data.p_e[:] = oMe.translation
     data.R_e[:] = oMe.rotation
+    _partition(data)
+    return data
 
+
+def dynamics(model: UvmsModel, data: ModelData, qpin: np.ndarray, mu: np.ndarray) -> ModelData:
+    """Only ``M``, ``h`` and ``g`` of Eq. 25 (what a simulator needs); see :func:`evaluate`.
+
+    Leaves the Jacobians of every body in ``data.pin`` for the tool terms. Real-time.
+    """
+    rigid, pd = model.rigid, data.pin
+    pin.computeAllTerms(rigid, pd, qpin, mu)
+    pin.computeJointJacobiansTimeVariation(rigid, pd, qpin, mu)
     J, Jd = data.J_hydro, data.Jdot_hydro
     for k, frame in enumerate(model.hydro_frames):
         if frame >= 0:
@@ -117,8 +126,6 @@ def evaluate(model: UvmsModel, data: ModelData, qpin: np.ndarray, mu: np.ndarray
     np.add(pd.g, g_buoyancy, out=data.g)
     np.add(pd.nle, g_buoyancy, out=data.h)
     data.h += J.T @ hydrodynamic_wrenches(model, data, qpin, mu).ravel()
-
-    _partition(data)
     return data
 
 
@@ -155,5 +162,5 @@ def forward_dynamics(
     model: UvmsModel, data: ModelData, qpin: np.ndarray, mu: np.ndarray, tau: np.ndarray
 ) -> np.ndarray:
     """``mu_dot = M^-1 (tau - h)`` (Eq. 25 solved for the accelerations)."""
-    evaluate(model, data, qpin, mu)
+    dynamics(model, data, qpin, mu)
     return np.linalg.solve(data.M, tau - data.h)
