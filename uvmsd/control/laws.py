@@ -1,0 +1,197 @@
+"""The control laws of the paper as stateless array functions (Eqs. 48, 51, 57, 61-62, 64-65).
+
+Every function expects ``data`` to hold ``evaluate(model, data, qpin, mu)`` at the state it is
+used for (``uvmsd.model.ModelData``). Frames: ``eta`` NED position and Euler ZYX angles, ``nu``
+body-fixed, tool quantities in NED axes (``J_e`` maps ``mu`` to the tool's inertial linear and
+angular velocity), joint quantities in rad. Real-time: numpy temporaries only, no exceptions
+for finite inputs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from uvmsd.model import ModelData, UvmsModel
+from uvmsd.model.kinematics import J_v, J_v_dot, J_v_inv
+from uvmsd.model.terms import CouplingMargin, coupling_margin
+
+from .linalg import orientation_error, sr_pinv, wrap_angle
+
+
+def vehicle_error(eta: np.ndarray, eta_d: np.ndarray) -> np.ndarray:
+    """``eta - eta_d`` (m, rad) with the three angle differences wrapped to ``[-pi, pi)``."""
+    e = eta - eta_d
+    e[3:] = wrap_angle(e[3:])
+    return e
+
+
+def vehicle_wrench(eta: np.ndarray, eta_d: np.ndarray, K_v: np.ndarray) -> np.ndarray:
+    """Vehicle P controller ``tau_v = -J_v^-1(eta) K_v (eta - eta_d)`` (Eq. 48).
+
+    ``tau_v`` is the body wrench [N; N m] at the body origin, body axes; ``K_v`` (6) in N/m and
+    N m/rad acts on the NED position error and the wrapped Euler angle error.
+    """
+    return -J_v_inv(eta) @ (K_v * vehicle_error(eta, eta_d))
+
+
+def tool_acceleration_ref(
+    p_d: np.ndarray,
+    R_d: np.ndarray,
+    v_d: np.ndarray,
+    w_d: np.ndarray,
+    a_d: np.ndarray,
+    alpha_d: np.ndarray,
+    p: np.ndarray,
+    R: np.ndarray,
+    twist: np.ndarray,
+    K_P: np.ndarray,
+    K_D: np.ndarray,
+) -> np.ndarray:
+    """Reference tool acceleration ``[p_ddot_ref; w_dot_ref]`` (Eq. 62, 6), m/s^2 and rad/s^2.
+
+    ``p_ddot_ref = a_d + K_D (v_d - v) + K_P (p_d - p)`` and, on SO(3),
+    ``w_dot_ref = alpha_d + K_D (w_d - w) + K_P log(R_d R^T)``; ``twist = [v; w]`` is the tool's
+    current velocity. All vectors in one frame (NED for the paper's law); ``K_P``, ``K_D`` (6)
+    per row.
+    """
+    e = np.empty(6)
+    e[:3] = p_d - p
+    e[3:] = orientation_error(R_d, R)
+    ff = np.concatenate((a_d, alpha_d))
+    twist_d = np.concatenate((v_d, w_d))
+    return ff + K_D * (twist_d - twist) + K_P * e
+
+
+def generalized_jacobian(data: ModelData) -> np.ndarray:
+    """Free-floating tool Jacobian ``J* = J_e,m - J_e,v M11^-1 M12`` (6 x n).
+
+    With ``nu_dot`` from Eq. 51, the tool acceleration is ``J* q_ddot + b`` (see
+    :func:`free_floating_bias`): Eq. 61 with the vehicle's reaction to the arm predicted.
+    """
+    J = data.J_e
+    return J[:, 6:] - J[:, :6] @ data.M11_inv_M12
+
+
+def free_floating_bias(data: ModelData, M11_inv_tau_v: np.ndarray | None) -> np.ndarray:
+    """Tool acceleration at ``q_ddot = 0`` under Eq. 51 (6, NED, m/s^2 and rad/s^2):
+    ``b = J_e_dot mu - J_e,v M11^-1 (h1 - tau_v)``; ``M11_inv_tau_v = M11^-1 tau_v`` or ``None``
+    for a passive vehicle."""
+    r = data.M11_inv_h1 if M11_inv_tau_v is None else data.M11_inv_h1 - M11_inv_tau_v
+    return data.Jdot_mu_e - data.J_e[:, :6] @ r
+
+
+def nu_dot_eq51(
+    data: ModelData, q_ddot: np.ndarray, M11_inv_tau_v: np.ndarray | None
+) -> np.ndarray:
+    """Vehicle acceleration ``nu_dot = -M11^-1 (M12 q_ddot + h1 - tau_v)`` (Eq. 51), body axes."""
+    nu_dot = -(data.M11_inv_M12 @ q_ddot) - data.M11_inv_h1
+    if M11_inv_tau_v is not None:
+        nu_dot += M11_inv_tau_v
+    return nu_dot
+
+
+def vehicle_damping_reference(eta: np.ndarray, nu: np.ndarray, K_d: np.ndarray) -> np.ndarray:
+    """Body acceleration that damps the vehicle: ``nu_dot_ref = J_v^-1 (eta_ddot_ref -
+    J_v_dot nu)`` with ``eta_ddot_ref = -K_d eta_dot`` (Eqs. 64-65; body axes, m/s^2, rad/s^2).
+
+    The paper prints ``(eta_ddot)_ref = K_d eta_dot``; with ``K_d`` positive that accelerates
+    the vehicle, so the sign here is the damping one.
+    """
+    eta_dot = J_v(eta) @ nu
+    return J_v_inv(eta) @ (-K_d * eta_dot - J_v_dot(eta, nu) @ nu)
+
+
+def vehicle_drag(model: UvmsModel, data: ModelData, nu: np.ndarray) -> np.ndarray:
+    """The vehicle hull's own hydrodynamic damping ``D_v(nu) nu`` (Eq. 38; body wrench at the
+    body origin, N and N m): ``(D_lin + D_quad |v|) v`` at the centre of buoyancy, ``v`` the
+    twist there relative to the water. Zero when the vehicle has no damping."""
+    out = np.zeros(6)
+    for k, frame in enumerate(model.hydro_frames):
+        if frame < 0:
+            X = model.vehicle_cb_jacobian[:, :6]
+            v = X @ (nu - data.mu_c[:6] if model.has_current else nu)
+            d_lin = np.reshape(model.hydro_linear_damping, (-1, 6))[k]
+            d_quad = np.reshape(model.hydro_quadratic_damping, (-1, 6))[k]
+            d = d_lin + d_quad * np.abs(v)
+            out = X.T @ (d * v)
+    return out
+
+
+def h1_to_cancel(
+    model: UvmsModel, data: ModelData, nu: np.ndarray, static: bool, drag: bool
+) -> np.ndarray:
+    """The part of ``h1`` that ``u_slow`` cancels (Eq. 64 cancels all of it), body wrench.
+
+    ``static=False`` leaves out ``g1``: the arm's weight/buoyancy wrench on the vehicle is
+    constant, and answering it would need a constant arm acceleration. ``drag=False`` leaves
+    out the hull's own damping ``D_v(nu) nu``: it already damps the vehicle, and cancelling it
+    replaces (for ODIN's rotation, 130 N m s/rad / 9.6 kg m^2 = 13.5 1/s) a strong natural
+    damping by the much weaker ``K_d`` while spending the arm's small authority on it.
+    """
+    part = data.h1.copy()
+    if not static:
+        part -= data.g[:6]
+    if not drag:
+        part -= vehicle_drag(model, data, nu)
+    return part
+
+
+def slow_input(
+    data: ModelData,
+    nu_dot_ref: np.ndarray,
+    h1_part: np.ndarray,
+    dofs: tuple[int, ...],
+    threshold: float,
+    damping: float,
+) -> np.ndarray:
+    """Active-damping input ``u_slow`` (Eq. 64, rad/s^2), before its norm limit.
+
+    From Eq. 55, ``M11 nu_dot + h1 - tau_v = -M12 u``; asking ``nu_dot = nu_dot_ref`` on the
+    rows ``dofs`` gives ``u_slow = -M12[dofs]# (M11 nu_dot_ref + h1_part)[dofs]`` with a
+    damped Eq. 58 inverse; ``h1_part`` is the part of ``h1`` to cancel (:func:`h1_to_cancel`).
+    ``tau_v`` stays uncancelled, as in Eq. 66, where the vehicle P controller is the spring of
+    the closed vehicle loop.
+    """
+    rows = list(dofs)
+    b = data.M11 @ nu_dot_ref + h1_part
+    A_pinv, _ = sr_pinv(data.M12[rows], threshold, damping)
+    return -(A_pinv @ b[rows])
+
+
+def controllability(
+    data: ModelData, dofs: tuple[int, ...], min_sigma: float
+) -> tuple[CouplingMargin, bool]:
+    """Strong inertial coupling (Eq. 57) on the damped DOF with a numeric margin: full row rank
+    of ``M12[dofs]`` and ``sigma_min >= min_sigma`` (kg m, kg m^2)."""
+    margin = coupling_margin(data.M12, dofs)
+    return margin, margin.holds and margin.sigma_min >= min_sigma
+
+
+def posture_acceleration(
+    q: np.ndarray, qdot: np.ndarray, q_0: np.ndarray, K: float, D: float
+) -> np.ndarray:
+    """Joint posture task ``-K (q - q_0) - D qdot`` (rad/s^2), used in the task's null space."""
+    return -K * (q - q_0) - D * qdot
+
+
+def joint_acceleration_bounds(
+    q: np.ndarray,
+    qdot: np.ndarray,
+    q_min: np.ndarray,
+    q_max: np.ndarray,
+    qdot_max: np.ndarray,
+    margin: float,
+    time_constant: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Soft joint limits as bounds ``lo <= q_ddot <= hi`` (rad/s^2).
+
+    The allowed velocity band is ``[-qdot_max, qdot_max]``, narrowed within ``margin`` (rad)
+    of a position limit to ``qdot_max * distance / margin`` towards it (zero at the limit,
+    pushing back beyond it); ``q_ddot`` may move ``qdot`` into the band within
+    ``time_constant`` (s): ``hi = (qdot_hi - qdot) / time_constant``, likewise ``lo``.
+    """
+    k = qdot_max / max(margin, 1e-9)
+    v_hi = np.maximum(np.minimum(qdot_max, k * (q_max - q)), -qdot_max)
+    v_lo = np.minimum(np.maximum(-qdot_max, k * (q_min - q)), v_hi)
+    inv_t = 1.0 / time_constant
+    return (v_lo - qdot) * inv_t, (v_hi - qdot) * inv_t

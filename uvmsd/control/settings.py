@@ -1,0 +1,205 @@
+"""Controller settings (the YAML ``control:`` section): gains, task, damping, limits.
+
+One frozen dataclass, :class:`ControlSettings`; every field has a default, a unit and the
+equation it belongs to. Per-DOF gains are 6-tuples; a single number is broadcast to all six.
+Construction checks the values and raises :class:`ValueError` naming the field.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+DOF_NAMES = ("u", "v", "w", "p", "q", "r")
+"""Body-fixed vehicle DOF in the order of ``nu`` (surge, sway, heave, roll, pitch, yaw rate)."""
+
+_GAINS_6 = ("K_P", "K_D", "K_d", "K_v")
+
+
+def _six(name: str, value: object) -> tuple[float, ...]:
+    values = (value,) if isinstance(value, (int, float)) else tuple(value)  # type: ignore[arg-type]
+    if len(values) == 1:
+        values = values * 6
+    if len(values) != 6:
+        raise ValueError(f"{name}: expected 1 or 6 numbers, found {len(values)}")
+    out = tuple(float(v) for v in values)
+    if not all(math.isfinite(v) and v >= 0.0 for v in out):
+        raise ValueError(f"{name}: expected finite numbers >= 0, found {out}")
+    return out
+
+
+def _check(name: str, value: float, strict: bool) -> None:
+    ok = math.isfinite(value) and (value > 0.0 if strict else value >= 0.0)
+    if not ok:
+        bound = "> 0" if strict else ">= 0"
+        raise ValueError(f"{name}: expected a finite number {bound}, found {value}")
+
+
+def _dof_names(value: object) -> tuple[str, ...]:
+    items = (value,) if isinstance(value, (int, str)) else tuple(value)  # type: ignore[arg-type]
+    names = []
+    for item in items:
+        if isinstance(item, int) and not isinstance(item, bool) and 0 <= item < 6:
+            names.append(DOF_NAMES[item])
+        elif isinstance(item, str) and item in DOF_NAMES:
+            names.append(item)
+        else:
+            raise ValueError(f"damp_dofs: expected 0..5 or one of u v w p q r, found {item!r}")
+    if len(set(names)) != len(names) or not names:
+        raise ValueError(f"damp_dofs: expected distinct DOF, at least one, found {items}")
+    return tuple(sorted(names, key=DOF_NAMES.index))
+
+
+@dataclass(frozen=True, kw_only=True)
+class ControlSettings:
+    """Settings of the controllers of :mod:`uvmsd.control` (Eqs. 48, 53-66).
+
+    Frames: tool gains act on the tool error in NED (inertial) axes, linear rows then angular
+    rows; vehicle gains act on ``eta`` (NED position, Euler ZYX angles) or on body DOF
+    ``u v w p q r``.
+    """
+
+    controller: Literal["two_time_scale", "no_damping", "fixed_base"] = "two_time_scale"
+    """Which controller :func:`~uvmsd.control.make_controller` builds: the paper's composite
+    law (Eq. 59), the same without ``u_slow`` (``u_slow = 0``), or the fixed-base baseline."""
+
+    task: Literal["pose", "position"] = "pose"
+    """Tool task of ``u_fast`` (Eqs. 61-62): the full 6-D pose, or the 3-D position with a
+    joint posture task in the null space."""
+
+    K_P: tuple[float, ...] = (100.0,) * 6
+    """Eq. 62 proportional gain, 1/s^2, per task row [x y z; rotation x y z] (NED axes)."""
+
+    K_D: tuple[float, ...] = (20.0,) * 6
+    """Eq. 62 derivative gain, 1/s, per task row; ``2 sqrt(K_P)`` is critically damped."""
+
+    K_d: tuple[float, ...] = (1.0,) * 6
+    """Eq. 65 vehicle damping gain, 1/s, per ``eta`` row: ``eta_ddot_ref = -K_d eta_dot``.
+    The minus sign is the one that damps (the paper prints ``+K_d eta_dot``)."""
+
+    K_v: tuple[float, ...] = (0.0,) * 6
+    """Eq. 48 vehicle P gain on ``eta - eta_d``: N/m (x y z) and N m/rad (roll pitch yaw).
+    All zero = passive vehicle (``tau_v = None``, nothing is sent to the thrusters)."""
+
+    damp_dofs: tuple[str, ...] | None = None
+    """Body DOF that ``u_slow`` damps (Eqs. 57, 64), names from ``u v w p q r`` (indices
+    0..5 are accepted and normalized to names). ``None``: all six when the arm has n >= 6
+    joints, else the translation ``u v w`` (strong inertial coupling needs n >= l, Eq. 57)."""
+
+    coupling_min_sigma: float = 1e-4
+    """Eq. 57 numeric margin: the coupling holds when ``M12`` restricted to ``damp_dofs`` has
+    full row rank and its smallest singular value is at least this (kg m, kg m^2)."""
+
+    coupling_threshold: float = 0.05
+    """Singular value of ``M12[damp_dofs]`` below which its inverse (Eq. 58) is damped
+    (kg m, kg m^2); see ``damping``."""
+
+    u_slow_limit: float = 5.0
+    """Euclidean norm limit of ``u_slow`` (rad/s^2); beyond it ``u_slow`` is scaled down and
+    ``ControlOutput.u_slow_saturated`` is set."""
+
+    u_slow_static: bool = False
+    """Whether ``u_slow`` (Eq. 64) also cancels the static part ``g1`` of ``h1`` (weight and
+    buoyancy moments of the arm on the vehicle). Off by default: ``g1`` is a constant wrench
+    the arm can only answer with a constant acceleration, which drives it into its limits
+    (DESIGN.md section 6b); the vehicle's own hydrostatics carry it instead."""
+
+    u_slow_drag: bool = False
+    """Whether ``u_slow`` (Eq. 64) also cancels the hull's own damping ``D_v(nu) nu`` (part of
+    ``h1``). Off by default: that damping already works for us, and for ODIN's rotation
+    (13.5 1/s) it is far stronger than ``K_d``, so cancelling it would weaken the damping."""
+
+    u_fast_law: Literal["free_floating", "paper"] = "free_floating"
+    """How ``u_fast`` (Eq. 61) gets the vehicle acceleration: ``free_floating`` substitutes
+    Eq. 51 (``nu_dot`` predicted from ``q_ddot``, generalized Jacobian
+    ``J* = J_e,m - J_e,v M11^-1 M12``); ``paper`` takes Eq. 61 literally with ``nu_dot`` from
+    the estimate (``StateEstimate.nu_dot``) or, absent, Eq. 51 at the previous tick's ``u``."""
+
+    posture_K: float = 25.0
+    """Null-space posture task ``-posture_K (q - q_0) - posture_D qdot`` (1/s^2)."""
+
+    posture_D: float = 10.0
+    """Null-space posture damping (1/s)."""
+
+    q_0: tuple[float, ...] | None = None
+    """Posture ``q_0`` (rad, n values); ``None`` = the joint positions at ``reset``."""
+
+    damping: float = 0.05
+    """Largest damping ``lambda_max`` of the singularity-robust inverses (Eqs. 58, 61):
+    ``lambda^2 = lambda_max^2 (1 - (sigma_min / threshold)^2)`` below the threshold, else 0."""
+
+    singular_threshold: float = 0.02
+    """Smallest singular value of the task Jacobian (m/rad, or 1 for angular rows) below which
+    its inverse is damped."""
+
+    eta_d_source: Literal["reset", "setpoint"] = "reset"
+    """Where Eq. 48's ``eta_d`` comes from: the vehicle pose at ``reset`` or ``eta_d``."""
+
+    eta_d: tuple[float, ...] = (0.0,) * 6
+    """Vehicle setpoint (NED m, Euler ZYX rad) when ``eta_d_source`` is ``setpoint``."""
+
+    joint_position_margin: float = 0.2
+    """Soft joint limits (rad): within this distance of ``q_min``/``q_max`` the allowed
+    velocity towards the limit falls linearly to zero."""
+
+    joint_limit_time: float = 0.02
+    """Time constant (s) in which the soft limits bring ``qdot`` back inside its allowed band:
+    ``q_ddot`` is clamped to ``(qdot_allowed - qdot) / joint_limit_time``."""
+
+    vehicle_prediction: Literal["hold", "constant_velocity", "model"] = "constant_velocity"
+    """Vehicle state between vehicle messages (estimator): held, ``eta`` advanced with ``nu``
+    held (Eq. 1), or ``nu`` advanced with ``nu_dot`` of Eq. 51."""
+
+    prediction_blend: float = 1.0
+    """Estimator correction gain in (0, 1] at each vehicle message: 1 = take the (forward
+    predicted) measurement, smaller = complementary blend with the prediction."""
+
+    max_prediction: float = 0.5
+    """Longest extrapolation (s) past the newest vehicle message; beyond it the estimate holds."""
+
+    def __post_init__(self) -> None:
+        for name in _GAINS_6:
+            object.__setattr__(self, name, _six(name, getattr(self, name)))
+        if self.damp_dofs is not None:
+            object.__setattr__(self, "damp_dofs", _dof_names(self.damp_dofs))
+        eta_d = tuple(float(v) for v in self.eta_d)
+        if len(eta_d) != 6 or not all(math.isfinite(v) for v in eta_d):
+            raise ValueError(f"eta_d: expected 6 finite numbers, found {self.eta_d}")
+        object.__setattr__(self, "eta_d", eta_d)
+        if self.q_0 is not None:
+            q_0 = tuple(float(v) for v in self.q_0)
+            if not all(math.isfinite(v) for v in q_0):
+                raise ValueError(f"q_0: expected finite numbers, found {self.q_0}")
+            object.__setattr__(self, "q_0", q_0)
+        for name in ("u_slow_limit", "singular_threshold", "coupling_threshold",
+                     "joint_limit_time"):
+            _check(name, getattr(self, name), strict=True)
+        for name in ("coupling_min_sigma", "posture_K", "posture_D", "damping",
+                     "joint_position_margin", "max_prediction"):
+            _check(name, getattr(self, name), strict=False)
+        if not 0.0 < self.prediction_blend <= 1.0:
+            raise ValueError(f"prediction_blend: expected (0, 1], found {self.prediction_blend}")
+        choices = {
+            "controller": ("two_time_scale", "no_damping", "fixed_base"),
+            "task": ("pose", "position"),
+            "u_fast_law": ("free_floating", "paper"),
+            "eta_d_source": ("reset", "setpoint"),
+            "vehicle_prediction": ("hold", "constant_velocity", "model"),
+        }
+        for name, allowed in choices.items():
+            value = getattr(self, name)
+            if value not in allowed:
+                raise ValueError(f"{name}: expected one of {allowed}, found {value!r}")
+
+    def damp_indices(self, n: int) -> tuple[int, ...]:
+        """Indices into ``nu`` of the damped DOF for an arm of ``n`` joints (see ``damp_dofs``)."""
+        names = self.damp_dofs
+        if names is None:
+            names = DOF_NAMES if n >= 6 else DOF_NAMES[:3]
+        return tuple(DOF_NAMES.index(name) for name in names)
+
+    @property
+    def passive(self) -> bool:
+        """True when Eq. 48 is off (all ``K_v`` zero): the vehicle gets no wrench command."""
+        return not any(self.K_v)
