@@ -203,8 +203,15 @@ def _section(cls: type, node: Node, path: str, ctx: _Ctx, line: int) -> Any:
             ok = False
     if not ok:
         return _BAD
-    obj = cls(**values)
-    for issue in obj.validate():  # well-typed, so parents can still cross-check it
+    try:
+        obj = cls(**values)
+    except ValueError as exc:  # a plain dataclass that checks itself: "key: expected .."
+        key, _, rest = str(exc).partition(": ")
+        at = (key,) if key in fields else ()
+        ctx.add(_locate(node, at, line), _join_all(path, at), rest if at else str(exc))
+        return _BAD
+    validate = getattr(obj, "validate", None)
+    for issue in validate() if validate else ():  # well-typed: parents can still cross-check
         ctx.expected(_locate(node, issue.at, line), _join_all(path, issue.at), *issue[1:])
     return obj
 

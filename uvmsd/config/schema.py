@@ -15,6 +15,7 @@ from typing import Any, Literal
 import numpy as np
 
 from uvmsd.config.engine import Issue, Section, array, param, section
+from uvmsd.control.settings import ControlSettings
 
 # ---------------------------------------------------------------- value checks
 
@@ -230,13 +231,6 @@ class Plant:
 
 
 @section
-class ControlConfig(Section):
-    """Controller choice and gains (Eqs. 46-66)."""
-
-    controller: Literal["two_time_scale", "no_damping", "fixed_base"] = param("two_time_scale")
-
-
-@section
 class LoopConfig(Section):
     """Multirate cyclic executive: fast manipulator task, slow vehicle task every k-th tick."""
 
@@ -360,7 +354,7 @@ class Config(Section):
     environment: Environment = param(factory=Environment)
     vehicle: Vehicle = param()
     manipulator: Manipulator = param()
-    control: ControlConfig = param(factory=ControlConfig)
+    control: ControlSettings = param(factory=ControlSettings)
     loop: LoopConfig = param(factory=LoopConfig)
     backend: BackendConfig = param(factory=BackendConfig)
     telemetry: TelemetryConfig = param(factory=TelemetryConfig)
