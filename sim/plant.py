@@ -1,0 +1,333 @@
+"""The simulated ODIN plant: Pinocchio configuration + ``mu``, integrated at >= 1 kHz.
+
+Dynamics: the full model of :mod:`uvmsd.model` (Eq. 25, ``M(q) mu_dot + h(eta, q, mu) = tau``
+with buoyancy, added mass, damping and the ocean current, DESIGN.md section 2), assembled here by
+:class:`PlantDynamics` without the controller-only parts of :func:`uvmsd.model.evaluate` (tool
+Jacobian, the partition of Eq. 53). The hydrodynamic terms are the same per-body wrenches at the
+centres of buoyancy (CB): with ``J_k`` the local Jacobian of CB frame k and ``W_k = J_k o mu``
+(columns scaled by ``mu``), the bias acceleration ``J_dot_k mu`` is
+``sum_j crm(sum_{l<=j} W_k[:, l]) W_k[:, j]`` over the arm columns j (Featherstone's
+``a_i = sum_j v_j x S_j qdot_j`` written in frame k), so the only per-body Pinocchio calls are the
+Jacobians. The result is checked against :func:`uvmsd.model.forward_dynamics` in the tests.
+Joint friction (:mod:`sim.actuators`) enters linearly implicitly: its slope ``K`` is added to
+``M`` as ``dt K`` (backward Euler in the friction) so that a stiff Coulomb smoothing stays
+stable at the plant rate.
+
+Integrator (the choice). Measured on ODIN + Bravo 7 without gravity, damping, current or
+inputs, 60 s at 1 kHz, worst relative error of the kinetic energy ``1/2 mu^T M mu`` sampled
+every 0.5 s; cost per step = best of batches on the 2-core build machine while other jobs ran
+(``PlantDynamics.accelerations`` alone ~31 us; ``uvmsd.model.forward_dynamics`` ~45-60 us):
+
+=========  ============  ==========================  =========================  ==============
+method     evals/step    drift, brisk state (*)      drift, wrist at ~10 rad/s  us/step
+=========  ============  ==========================  =========================  ==============
+verlet     1             1.8e-6                      1.7e-4                     42 (49 w/ fric.)
+rk4        4             8.4e-12                     (not needed)               151
+=========  ============  ==========================  =========================  ==============
+
+(*) |nu| ~ 0.2 m/s and 0.3 rad/s, |qdot| ~ 0.5 rad/s (the test's state). Plain velocity
+Verlet with the end-of-step acceleration evaluated at ``mu_{k+1/2} + dt/2 a_k`` drifted 6e-4
+on the harder state; the linear extrapolation below cut that by ~4x, and made the drift on
+the brisk state negligible. Semi-implicit Euler was not kept (first order).
+
+``verlet`` (default) is velocity Verlet in the quasi-velocities on the manifold, one dynamics
+evaluation per step, reusing the previous steps' accelerations: the end-of-step acceleration
+is evaluated at ``mu_{k+1}`` predicted with ``a`` extrapolated linearly (second order):
+
+    mu_{k+1/2} = mu_k + dt/2 a_k
+    q_{k+1}    = q_k (+) dt mu_{k+1/2}                  (pin.integrate: exp on SE(3) x R^n)
+    a_{k+1}    = M(q_{k+1})^-1 (tau_k - h(q_{k+1}, mu_{k+1/2} + dt/2 (2 a_k - a_{k-1})))
+    mu_{k+1}   = mu_{k+1/2} + dt/2 a_{k+1}
+
+When the input changes between steps, ``a_k`` is corrected with ``M(q_k)^-1 (tau_k -
+tau_{k-1})`` (the factorization of the last evaluation), so each step's impulse is exactly
+``tau_k dt`` and the input is not delayed by half a step. ``rk4`` (classical RK4 with the stages
+taken on the manifold by ``pin.integrate``) is the reference for the energy test and for
+accuracy checks; it is four times as expensive.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import pinocchio as pin
+
+from uvmsd.model import ModelData, UvmsModel, configuration, eta_of, evaluate
+from uvmsd.model.spatial import crf_rows, crm_rows
+
+from .actuators import JointFriction
+
+_LOCAL = pin.ReferenceFrame.LOCAL
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+Integrator = Literal["verlet", "rk4"]
+
+
+def _crm_bilinear() -> np.ndarray:
+    """``B`` (36 x 6) with ``crm(c) w = (c outer w).ravel() @ B`` (``[lin; ang]`` twists)."""
+    out = np.zeros((36, 6))
+    eye = np.eye(6)
+    for j in range(6):
+        for k in range(6):
+            out[6 * j + k] = crm_rows(eye[j][None], eye[k][None])[0]
+    return out
+
+
+class PlantDynamics:
+    """``mu_dot = (M + K)^-1 (tau - h)`` of the full model (Eq. 25) for the simulator.
+
+    One instance per thread (it owns Pinocchio data). ``K`` is an optional diagonal (size
+    ``n``, on the joint rows) for linearly implicit damping; ``None`` is the plain forward
+    dynamics.
+    """
+
+    def __init__(self, model: UvmsModel):
+        self.model = model
+        rigid = model.rigid
+        self._pin = rigid.createData()
+        self._pin_buoyancy = model.buoyancy.createData()
+        nv = model.nv
+        N = len(model.hydro_frames)
+        self._J = np.zeros((6 * N, nv))
+        self._J3 = self._J.reshape(N, 6, nv)
+        self._frames: list[tuple[int, int]] = []
+        for k, frame in enumerate(model.hydro_frames):
+            if frame < 0:
+                self._J[6 * k : 6 * k + 6] = model.vehicle_cb_jacobian
+            else:
+                self._frames.append((k, frame))
+        self._M_A = np.asarray(model.hydro_added_mass, float).reshape(N, 6, 6)
+        self._M_A_blockdiag = np.asarray(model.hydro_added_mass_blockdiag, float)
+        self._D_lin = np.asarray(model.hydro_linear_damping, float).reshape(N, 6)
+        self._D_quad = np.asarray(model.hydro_quadratic_damping, float).reshape(N, 6)
+        # cumulative column sums of the arm columns: C[:, :, j] = sum_{l <= 6 + j} W[:, :, l]
+        self._cumulative = np.triu(np.ones((nv, nv)))[:, 6:]
+        self._crm = _crm_bilinear()
+        self._mu_c = np.zeros(nv)
+        self._diag = np.arange(6, nv)
+
+    def accelerations(
+        self, qpin: np.ndarray, mu: np.ndarray, tau: np.ndarray, K: np.ndarray | None = None
+    ) -> np.ndarray:
+        """``mu_dot`` (body-fixed, Eq. 25) at ``qpin``, ``mu`` under the generalized force
+        ``tau = [tau_v; tau_m]`` (N, N m; ``tau_v`` body axes at the body origin). Real-time."""
+        model, pd = self.model, self._pin
+        rigid = model.rigid
+        pin.computeJointJacobians(rigid, pd, qpin)  # forward kinematics, world Jacobians
+        pin.crba(rigid, pd, qpin)  # upper triangle of M_RB
+        h = pin.nonLinearEffects(rigid, pd, qpin, mu) + pin.computeGeneralizedGravity(
+            model.buoyancy, self._pin_buoyancy, qpin
+        )
+        J = self._J
+        for k, frame in self._frames:
+            J[6 * k : 6 * k + 6] = pin.getFrameJacobian(rigid, pd, frame, _LOCAL)
+        W = self._J3 * mu
+        C = W @ self._cumulative
+        bias = (C @ W[:, :, 6:].transpose(0, 2, 1)).reshape(-1, 36) @ self._crm  # J_dot mu
+        V = C[:, :, -1]
+        if model.has_current:
+            self._mu_c[:3] = pd.oMi[1].rotation.T @ model.current
+            U = self._J3 @ self._mu_c
+            V = V - U
+            bias += crm_rows(V, U)
+        M_A = self._M_A
+        P = (M_A @ V[..., None])[..., 0]
+        w = (M_A @ bias[..., None])[..., 0] + crf_rows(V, P)
+        w += (self._D_lin + self._D_quad * np.abs(V)) * V
+        h += J.T @ w.ravel()
+        M = pd.M
+        M += J.T @ (self._M_A_blockdiag @ J)
+        if K is not None:
+            M[self._diag, self._diag] += K
+        pin.cholesky.decompose(rigid, pd)
+        return pin.cholesky.solve(rigid, pd, tau - h)
+
+    def resolve(self, f: np.ndarray) -> np.ndarray:
+        """``(M + K)^-1 f`` with the factorization of the last :meth:`accelerations` call."""
+        return pin.cholesky.solve(self.model.rigid, self._pin, np.array(f, float))
+
+
+@dataclass
+class TrueState:
+    """The plant's true state at time ``t`` (s), for metrics: ``eta`` (NED, Euler ZYX; m, rad),
+    ``nu`` (body-fixed; m/s, rad/s), ``q`` (rad), ``qdot`` (rad/s), tool point ``p_e`` (NED, m)
+    and orientation ``R_e`` (NED <- tool), kinetic energy ``1/2 mu^T M mu`` (J)."""
+
+    t: float
+    eta: np.ndarray
+    nu: np.ndarray
+    q: np.ndarray
+    qdot: np.ndarray
+    p_e: np.ndarray
+    R_e: np.ndarray
+    kinetic_energy: float
+
+
+class Plant:
+    """The ODIN plant state (``qpin``, ``mu``) and its integrator at a fixed step ``dt``.
+
+    Inputs of :meth:`step`, held over the step: joint torques after the actuators ``tau_m``
+    (n, N m), the thruster wrench ``tau_v`` and an external disturbance ``tau_ext`` (6 each,
+    body axes at the body origin, N and N m). Joint friction (optional) acts on ``qdot``.
+    """
+
+    def __init__(
+        self,
+        model: UvmsModel,
+        dt: float = 1e-3,
+        integrator: Integrator = "verlet",
+        friction: JointFriction | None = None,
+    ):
+        if integrator not in ("verlet", "rk4"):
+            raise ValueError(f"integrator must be 'verlet' or 'rk4', found {integrator!r}")
+        if not dt > 0:
+            raise ValueError(f"dt must be > 0, found {dt!r}")
+        self.model = model
+        self.dt = float(dt)
+        self.integrator = integrator
+        self.friction = friction
+        self.dynamics = PlantDynamics(model)
+        self._data = ModelData(model)  # for the metrics only (tool pose, energy)
+        self.t = 0.0
+        self.qpin = configuration(np.zeros(6), np.zeros(model.n))
+        self.mu = np.zeros(model.nv)
+        self._tau = np.zeros(model.nv)
+        self._a: np.ndarray | None = None
+        self._a_prev = np.zeros(model.nv)
+        self._a_tau = np.zeros(model.nv)
+        self._K = np.zeros(model.n)
+
+    # ------------------------------------------------------------------ state
+
+    def reset(
+        self,
+        eta: np.ndarray,
+        q: np.ndarray,
+        nu: np.ndarray | None = None,
+        qdot: np.ndarray | None = None,
+        t: float = 0.0,
+    ) -> None:
+        """Set the state: ``eta`` (NED, Euler ZYX), ``q`` (rad), optional ``nu``, ``qdot``."""
+        n = self.model.n
+        self.qpin = configuration(np.asarray(eta, float), np.asarray(q, float).reshape(n))
+        self.mu = np.zeros(self.model.nv)
+        if nu is not None:
+            self.mu[:6] = nu
+        if qdot is not None:
+            self.mu[6:] = qdot
+        self.t = float(t)
+        self._a = None
+
+    @property
+    def eta(self) -> np.ndarray:
+        """``[x, y, z, roll, pitch, yaw]`` (NED, Euler ZYX; m, rad)."""
+        return eta_of(self.qpin)
+
+    @property
+    def nu(self) -> np.ndarray:
+        """Body-fixed ``[u, v, w, p, q, r]`` (m/s, rad/s), a copy."""
+        return self.mu[:6].copy()
+
+    @property
+    def q(self) -> np.ndarray:
+        """Joint positions (rad), a copy."""
+        return self.qpin[7:].copy()
+
+    @property
+    def qdot(self) -> np.ndarray:
+        """Joint velocities (rad/s), a copy."""
+        return self.mu[6:].copy()
+
+    @property
+    def R(self) -> np.ndarray:
+        """Vehicle attitude ``R`` (NED <- body)."""
+        x, y, z, w = self.qpin[3:7]
+        return pin.Quaternion(w, x, y, z).toRotationMatrix()
+
+    def truth(self) -> TrueState:
+        """The true state with the tool pose and the kinetic energy (not real-time)."""
+        data = evaluate(self.model, self._data, self.qpin, self.mu)
+        energy = 0.5 * float(self.mu @ data.M @ self.mu)
+        return TrueState(
+            self.t, self.eta, self.nu, self.q, self.qdot, data.p_e.copy(), data.R_e.copy(), energy
+        )
+
+    def kinetic_energy(self) -> float:
+        """``1/2 mu^T M(q) mu`` (J), rigid and added mass, from :func:`uvmsd.model.evaluate`."""
+        M = evaluate(self.model, self._data, self.qpin, self.mu).M
+        return 0.5 * float(self.mu @ M @ self.mu)
+
+    # ------------------------------------------------------------------ integration
+
+    def step(
+        self,
+        tau_m: np.ndarray | None = None,
+        tau_v: np.ndarray | None = None,
+        tau_ext: np.ndarray | None = None,
+    ) -> None:
+        """Advance by ``dt`` with the inputs held over the step (real-time; ``None`` = zero)."""
+        tau = self._tau
+        tau[:] = 0.0
+        if tau_m is not None:
+            tau[6:] = tau_m
+        if tau_v is not None:
+            tau[:6] += tau_v
+        if tau_ext is not None:
+            tau[:6] += tau_ext
+        if self.integrator == "verlet":
+            self._verlet(tau)
+        else:
+            self._rk4(tau)
+        self.t += self.dt
+
+    def _forces(self, mu: np.ndarray, tau: np.ndarray, implicit: bool) -> tuple[np.ndarray, ...]:
+        """Generalized force with joint friction at ``mu`` and the implicit diagonal ``K``."""
+        if self.friction is None:
+            return tau, None
+        torque, slope = self.friction.torque(mu[6:])
+        f = tau.copy()
+        f[6:] -= torque
+        if not implicit:
+            return f, None
+        self._K[:] = self.dt * slope  # backward Euler over the step: L-stable
+        return f, self._K
+
+    def _verlet(self, tau: np.ndarray) -> None:
+        dyn, dt = self.dynamics, self.dt
+        if self._a is None:
+            f, K = self._forces(self.mu, tau, True)
+            self._a = dyn.accelerations(self.qpin, self.mu, f, K)
+            self._a_prev = self._a.copy()
+        elif (tau != self._a_tau).any():
+            delta = dyn.resolve(tau - self._a_tau)
+            self._a += delta
+            self._a_prev += delta
+        self._a_tau[:] = tau
+        a = self._a
+        mu_half = self.mu + 0.5 * dt * a
+        self.qpin = pin.integrate(self.model.rigid, self.qpin, dt * mu_half)
+        f, K = self._forces(mu_half, tau, True)
+        # predicted mu_{k+1}: the acceleration extrapolated linearly from the last two steps
+        a_next = dyn.accelerations(self.qpin, mu_half + dt * a - 0.5 * dt * self._a_prev, f, K)
+        self.mu = mu_half + 0.5 * dt * a_next
+        self._a_prev, self._a = a, a_next
+
+    def _rk4(self, tau: np.ndarray) -> None:
+        dyn, dt, rigid = self.dynamics, self.dt, self.model.rigid
+        q0, mu0 = self.qpin, self.mu
+
+        def f(q: np.ndarray, mu: np.ndarray) -> np.ndarray:
+            return dyn.accelerations(q, mu, self._forces(mu, tau, False)[0])
+
+        k1 = f(q0, mu0)
+        mu2 = mu0 + 0.5 * dt * k1
+        k2 = f(pin.integrate(rigid, q0, 0.5 * dt * mu0), mu2)
+        mu3 = mu0 + 0.5 * dt * k2
+        k3 = f(pin.integrate(rigid, q0, 0.5 * dt * mu2), mu3)
+        mu4 = mu0 + dt * k3
+        k4 = f(pin.integrate(rigid, q0, dt * mu3), mu4)
+        self.qpin = pin.integrate(rigid, q0, dt / 6.0 * (mu0 + 2.0 * mu2 + 2.0 * mu3 + mu4))
+        self.mu = mu0 + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        self._a = None

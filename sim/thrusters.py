@@ -1,0 +1,102 @@
+"""ODIN's thrusters: configuration matrix, allocation, saturation and first-order lag.
+
+Thruster i at ``r_i`` (body frame, m) pushing along the unit ``d_i`` with thrust ``T_i`` (N)
+gives the body wrench at the body origin ``[d_i T_i; (r_i x d_i) T_i]`` (Fossen's thrust
+configuration matrix), so ``tau_v = B T`` with ``B`` (6 x m). A wrench is allocated by the
+damped pseudo-inverse ``T = B^T (B B^T + lambda^2 I)^-1 tau_v``, saturated at ``max_thrust``
+(uniformly scaled, so the direction of the wrench is kept), and each thruster follows its
+command with the lag ``tau_i T_i_dot + T_i = T_i,cmd``, discretized exactly at the plant step.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+
+def configuration_matrix(thrusters: Sequence[Any]) -> np.ndarray:
+    """``B`` (6 x m): column i = ``[d_i; r_i x d_i]`` (N, N m per N of thrust, body axes)."""
+    B = np.zeros((6, len(thrusters)))
+    for i, th in enumerate(thrusters):
+        d = np.asarray(th.direction, float)
+        d = d / np.linalg.norm(d)
+        B[:3, i] = d
+        B[3:, i] = np.cross(np.asarray(th.position, float), d)
+    return B
+
+
+def allocation_matrix(B: np.ndarray, damping: float = 1e-3) -> np.ndarray:
+    """Damped pseudo-inverse ``B^T (B B^T + lambda^2 I)^-1`` (m x 6); ``damping`` = lambda."""
+    rows = B.shape[0]
+    return B.T @ np.linalg.inv(B @ B.T + damping**2 * np.eye(rows))
+
+
+def saturate_thrust(T: np.ndarray, max_thrust: np.ndarray) -> tuple[np.ndarray, bool]:
+    """Scale ``T`` (N) uniformly into ``|T_i| <= max_thrust_i``; returns (T, saturated)."""
+    ratio = float(np.max(np.abs(T) / max_thrust)) if T.size else 0.0
+    if ratio <= 1.0:
+        return T, False
+    return T / ratio, True
+
+
+def lag_gain(dt: float, time_constant: np.ndarray) -> np.ndarray:
+    """Per-step gain ``1 - exp(-dt / tau)`` of the exact first-order lag (1 when ``tau = 0``)."""
+    tc = np.asarray(time_constant, float)
+    out = np.ones_like(tc)
+    pos = tc > 0
+    out[pos] = 1.0 - np.exp(-dt / tc[pos])
+    return out
+
+
+class Thrusters:
+    """The thruster set of a vehicle: ``command(tau_v)`` allocates, ``step()`` advances the lag
+    by one plant step and returns the body wrench ``B T`` (N, N m, body axes at the origin)."""
+
+    def __init__(self, thrusters: Sequence[Any], dt: float, damping: float = 1e-3):
+        self.B = configuration_matrix(thrusters)
+        self.B_pinv = allocation_matrix(self.B, damping)
+        self.max_thrust = np.array([float(th.max_thrust) for th in thrusters])
+        self.time_constant = np.array([float(th.time_constant) for th in thrusters])
+        self._gain = lag_gain(dt, self.time_constant)
+        m = len(thrusters)
+        self.thrust = np.zeros(m)  # actual thrusts (N)
+        self.command_thrust = np.zeros(m)  # saturated commands (N)
+        self.saturated = False
+        self.wrench = np.zeros(6)
+        self._idle = True
+
+    @property
+    def count(self) -> int:
+        """Number of thrusters."""
+        return self.thrust.size
+
+    def command(self, tau_v: np.ndarray) -> np.ndarray:
+        """Allocate a body wrench (real-time); returns the saturated thrust commands (N)."""
+        tau_v = np.asarray(tau_v, float)
+        if self.count == 0 or not np.all(np.isfinite(tau_v)):
+            self.command_thrust[:] = 0.0
+        else:
+            T, self.saturated = saturate_thrust(self.B_pinv @ tau_v, self.max_thrust)
+            self.command_thrust[:] = T
+        self._idle = False
+        return self.command_thrust
+
+    def safe(self) -> None:
+        """Command zero thrust (the lag still runs down)."""
+        self.command_thrust[:] = 0.0
+        self.saturated = False
+        self._idle = False
+
+    def step(self) -> np.ndarray:
+        """Advance the lags by one plant step; the resulting wrench (real-time)."""
+        if self._idle:
+            return self.wrench
+        self.thrust += self._gain * (self.command_thrust - self.thrust)
+        self.wrench[:] = self.B @ self.thrust
+        if not self.command_thrust.any() and float(np.max(np.abs(self.thrust), initial=0.0)) < 1e-9:
+            self.thrust[:] = 0.0
+            self.wrench[:] = 0.0
+            self._idle = True
+        return self.wrench
