@@ -481,7 +481,7 @@ def test_fixed_base_ignores_vehicle_motion(model):
                         np.zeros(6))
     data, _, _ = _evaluate(model, est)
     ref = ToolReference(p=data.p_e + [0.02, -0.01, 0.03], R=data.R_e.copy())
-    c = make_controller("fixed_base", model, ControlSettings())
+    c = make_controller("fixed_base", model, ControlSettings(K_I=0.0))  # no integral state
     first = _run(c, est, ref, data)
     moved = StateEstimate(est.eta + [1.0, -2.0, 0.5, 0, 0, 0], np.array([0.3, 0, 0, 0, 0, 0]),
                           est.q, est.qdot)

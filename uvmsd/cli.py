@@ -52,6 +52,31 @@ def cmd_model(args: argparse.Namespace) -> int:
     return 0
 
 
+def _progress(t: float, total: float) -> None:
+    print(f"\r  {t:6.1f} / {total:.1f} s simulated", end="", file=sys.stderr, flush=True)
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    """One scenario in closed loop, lock-step with the simulated ODIN; a summary table."""
+    from .closedloop import run
+    from .scenario import load_scenario
+
+    cfg = _load(args.config)
+    scenario = load_scenario(args.scenario)
+    progress = None if args.json or not sys.stderr.isatty() else _progress
+    summary, _ = run(cfg, scenario, args.controller, args.duration, progress)
+    if progress is not None:
+        print(file=sys.stderr)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        width = max(len(k) for k in summary)
+        for key, value in summary.items():
+            shown = f"{value:.6g}" if isinstance(value, float) else str(value)
+            print(f"{key:<{width}}  {shown}")
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     """Run a benchmark and print its figures (a table, or JSON with --json)."""
     cfg = _load(args.config)
@@ -68,6 +93,17 @@ def cmd_bench(args: argparse.Namespace) -> int:
                 f"{result['baseline_median_us']} µs; ratio {result['ratio']}"
             )
             print(bench_model.markdown(result))
+        return 0
+    if args.which == "closed-loop":
+        from .bench import closed_loop
+
+        result = closed_loop.run(cfg, Path(args.results), args.duration, progress=not args.json)
+        if args.json:
+            print(json.dumps(result))
+        else:
+            print(closed_loop.markdown(result))
+        if args.readme:
+            closed_loop.write_readme(Path(args.readme), closed_loop.markdown(result))
         return 0
     raise UvmsError(f"unknown benchmark {args.which!r}")
 
@@ -96,8 +132,22 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--indent", type=int, default=None, help="pretty-print with this indent")
 
+    p = add("sim", cmd_sim, "a scenario in closed loop, lock-step with the simulated ODIN")
+    p.add_argument("--scenario", required=True, help="scenario name in config/scenarios or a file")
+    p.add_argument(
+        "--controller",
+        choices=["two_time_scale", "no_damping", "fixed_base"],
+        help="controller (default: the config's control.controller)",
+    )
+    p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+    p.add_argument("-c", "--config", help="config file (default: the ODIN config)")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+
     p = add("bench", cmd_bench, "benchmarks: median and p99 against a same-run baseline")
-    p.add_argument("which", choices=["model"], help="which benchmark")
+    p.add_argument("which", choices=["model", "closed-loop"], help="which benchmark")
+    p.add_argument("--results", default="results", help="closed-loop: folder for the PNG plots")
+    p.add_argument("--duration", type=float, help="closed-loop: seconds per run (default: own)")
+    p.add_argument("--readme", help="closed-loop: write the table into this README")
     p.add_argument("-c", "--config", help="config file (default: the ODIN config)")
     p.add_argument("--calls", type=int, default=20000, help="timed calls (model benchmark)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")

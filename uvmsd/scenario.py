@@ -51,12 +51,18 @@ class Reference(Section):
 
 @section
 class Disturbance(Section):
-    """External forces on the vehicle (the current is in ``current``)."""
+    """External wrenches on the vehicle (the current is ``Scenario.current``), NED axes."""
 
-    wave_force: np.ndarray = array(3, default=0.0, unit="N", doc="periodic force amplitude, NED")
-    wave_moment: np.ndarray = array(3, default=0.0, unit="N m", doc="periodic moment, body")
-    wave_period: float = param(6.0, gt=0, unit="s", doc="period of the wave wrench")
-    random_force: float = param(0.0, ge=0, unit="N", doc="sigma of a band-limited random force")
+    wave_amplitude: float = param(
+        0.0, ge=0, unit="m", doc="wave: displacement amplitude of the passive vehicle (0 = off)"
+    )
+    wave_direction: np.ndarray = array(3, default=0.0, doc="wave force direction, NED")
+    wave_period: float = param(6.0, gt=0, unit="s", doc="wave period")
+    random_force: np.ndarray = array(3, default=0.0, ge=0, unit="N", doc="RMS per axis")
+
+    def validate(self) -> Iterator[Issue]:
+        if self.wave_amplitude > 0 and not np.any(self.wave_direction):
+            yield Issue(("wave_direction",), "a non-zero direction", "zeros")
 
 
 @section

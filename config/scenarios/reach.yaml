@@ -1,4 +1,4 @@
-# reach: the tool moves to a point 0.3 m away (a minimum-jerk move of 1.5 s) and holds it.
+# reach: the tool moves to a point 0.3 m away (a minimum-jerk move of 2 s) and holds it.
 # Passive vehicle, no disturbance but the sensing noise: shows that the operational-space loop
 # converges on a floating base (the vehicle recoils as the arm moves) and settles on the target.
 purpose: tool step to a point 0.3 m away on a passive vehicle; convergence and settling
@@ -9,5 +9,5 @@ initial:
 reference:
   kind: move
   start: 1.0                            # s
-  offset: [0.1, 0.2, -0.2]              # m, NED, |offset| = 0.3 m
-  duration: 1.5                         # s
+  offset: [0.0, 0.0, -0.3]              # m, NED: 0.3 m up (reachable at the same orientation)
+  duration: 2.0                         # s

@@ -11,7 +11,9 @@ initial:
 reference:
   kind: hold
 disturbance:
-  # peak-to-peak displacement 2 F / (m_eff w^2) with m_eff ~ 160 kg (vehicle, added mass and
-  # arm) and w = 2 pi / 6 s: 17.5 N gives ~ +-0.1 m
-  wave_force: [17.5, 0.0, 12.0]         # N, NED
+  # F(t) = F0 cos(2 pi t / T) d, zero impulse per period; F0 = A m_eff w^2 is computed from the
+  # vehicle's effective mass along d (rigid + added mass, arm locked) so that the passive
+  # vehicle swings by about +-A
+  wave_amplitude: 0.1                   # m
+  wave_direction: [1.0, 0.0, 0.6]       # NED: surge and heave
   wave_period: 6.0                      # s

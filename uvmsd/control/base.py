@@ -23,7 +23,7 @@ import numpy as np
 
 from uvmsd.model import ModelData, UvmsModel
 
-from .laws import joint_acceleration_bounds, posture_acceleration, vehicle_wrench
+from .laws import TaskIntegral, joint_acceleration_bounds, posture_acceleration, vehicle_wrench
 from .settings import ControlSettings
 from .types import ControlOutput, StateEstimate, ToolReference
 
@@ -56,6 +56,8 @@ class Controller:
         n = model.n
         self.K_P = _as6(settings.K_P)
         self.K_D = _as6(settings.K_D)
+        self.integral = TaskIntegral(_as6(settings.K_I), settings.integral_limit)
+        self._t_fast = math.nan
         self.K_d = _as6(settings.K_d)
         self.K_v = _as6(settings.K_v)
         self.task_rows = 6 if settings.task == "pose" else 3
@@ -89,6 +91,8 @@ class Controller:
             self.eta_d[:] = estimate.eta
         self.u_slow[:] = 0.0
         self.u_slow_saturated = False
+        self.integral.reset()
+        self._t_fast = math.nan
         self.tau_v = None if s.passive else vehicle_wrench(estimate.eta, self.eta_d, self.K_v)
         self._reset_counters()
         self._reset(estimate, reference)
@@ -113,6 +117,8 @@ class Controller:
     ) -> ControlOutput:
         """Fast tick (real-time): the joint torques; never raises (see module doc)."""
         self.ticks += 1
+        self.dt = 0.0 if math.isnan(self._t_fast) else min(max(t - self._t_fast, 0.0), 0.1)
+        self._t_fast = t
         try:
             with np.errstate(all="ignore"):
                 if not _finite(estimate.eta, estimate.nu, estimate.q, estimate.qdot):

@@ -76,7 +76,7 @@ class FixedBaseController(Controller):
             R0t @ (reference.p - x0), R0t @ reference.R, R0t @ reference.v, R0t @ reference.w,
             R0t @ reference.a, R0t @ reference.alpha,
             Rt @ (data.p_e - oMb.translation), Rt @ data.R_e, J_B @ estimate.qdot,
-            self.K_P, self.K_D,
+            self.K_P, self.K_D, self.integral, self.dt,
         )
         k = self.task_rows
         J_task = J_B[:k]

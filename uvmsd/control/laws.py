@@ -46,20 +46,54 @@ def tool_acceleration_ref(
     twist: np.ndarray,
     K_P: np.ndarray,
     K_D: np.ndarray,
+    integral: TaskIntegral | None = None,
+    dt: float = 0.0,
 ) -> np.ndarray:
     """Reference tool acceleration ``[p_ddot_ref; w_dot_ref]`` (Eq. 62, 6), m/s^2 and rad/s^2.
 
     ``p_ddot_ref = a_d + K_D (v_d - v) + K_P (p_d - p)`` and, on SO(3),
     ``w_dot_ref = alpha_d + K_D (w_d - w) + K_P log(R_d R^T)``; ``twist = [v; w]`` is the tool's
     current velocity. All vectors in one frame (NED for the paper's law); ``K_P``, ``K_D`` (6)
-    per row.
+    per row. With ``integral`` the bounded integral term of :class:`TaskIntegral` is added
+    (advanced by ``dt``, s).
     """
     e = np.empty(6)
     e[:3] = p_d - p
     e[3:] = orientation_error(R_d, R)
     ff = np.concatenate((a_d, alpha_d))
     twist_d = np.concatenate((v_d, w_d))
-    return ff + K_D * (twist_d - twist) + K_P * e
+    a_ref = ff + K_D * (twist_d - twist) + K_P * e
+    if integral is not None:
+        a_ref += integral.update(e, dt)
+    return a_ref
+
+
+class TaskIntegral:
+    """Integral action ``K_I int e dt`` added to Eq. 62 (an extension of the paper's law).
+
+    Computed torque cancels the model, not what the model lacks: joint friction of 0.2 N m on a
+    wrist link of ~0.005 kg m^2 is ~40 rad/s^2 of unmodelled acceleration, which a pure PD
+    (K_P = 100 1/s^2) leaves as a steady tool error of centimetres. The integral removes it; its
+    output is bounded by ``limit`` (m/s^2, rad/s^2) per row (anti-windup). Real-time.
+    """
+
+    def __init__(self, K_I: np.ndarray, limit: float):
+        self.K_I = np.asarray(K_I, float)
+        self.limit = float(limit)
+        self.e_int = np.zeros(6)
+
+    def reset(self) -> None:
+        """Forget the accumulated error."""
+        self.e_int[:] = 0.0
+
+    def update(self, e: np.ndarray, dt: float) -> np.ndarray:
+        """Accumulate ``e`` over ``dt`` (s) and return ``K_I e_int`` within the limit."""
+        self.e_int += e * dt
+        out = self.K_I * self.e_int
+        np.clip(out, -self.limit, self.limit, out=out)
+        active = self.K_I > 0.0
+        self.e_int[active] = out[active] / self.K_I[active]  # clamp the state with the output
+        return out
 
 
 def generalized_jacobian(data: ModelData) -> np.ndarray:

@@ -14,7 +14,7 @@ from typing import Literal
 DOF_NAMES = ("u", "v", "w", "p", "q", "r")
 """Body-fixed vehicle DOF in the order of ``nu`` (surge, sway, heave, roll, pitch, yaw rate)."""
 
-_GAINS_6 = ("K_P", "K_D", "K_d", "K_v")
+_GAINS_6 = ("K_P", "K_D", "K_I", "K_d", "K_v")
 
 
 def _six(name: str, value: object) -> tuple[float, ...]:
@@ -73,6 +73,14 @@ class ControlSettings:
 
     K_D: tuple[float, ...] = (20.0,) * 6
     """Eq. 62 derivative gain, 1/s, per task row; ``2 sqrt(K_P)`` is critically damped."""
+
+    K_I: tuple[float, ...] = (200.0,) * 6
+    """Integral gain added to Eq. 62, 1/s^3, per task row (0 = the paper's PD law). Removes the
+    steady tool error that unmodelled joint friction leaves (see ``laws.TaskIntegral``);
+    ``K_I < K_P K_D`` keeps the error dynamics stable."""
+
+    integral_limit: float = 5.0
+    """Bound of the integral term per task row (m/s^2, rad/s^2): anti-windup."""
 
     K_d: tuple[float, ...] = (1.0,) * 6
     """Eq. 65 vehicle damping gain, 1/s, per ``eta`` row: ``eta_ddot_ref = -K_d eta_dot``.
@@ -175,7 +183,7 @@ class ControlSettings:
         for name in ("u_slow_limit", "singular_threshold", "coupling_threshold",
                      "joint_limit_time"):
             _check(name, getattr(self, name), strict=True)
-        for name in ("coupling_min_sigma", "posture_K", "posture_D", "damping",
+        for name in ("coupling_min_sigma", "integral_limit", "posture_K", "posture_D", "damping",
                      "joint_position_margin", "max_prediction"):
             _check(name, getattr(self, name), strict=False)
         if not 0.0 < self.prediction_blend <= 1.0:

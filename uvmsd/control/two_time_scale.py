@@ -96,7 +96,7 @@ class TwoTimeScaleController(Controller):
         J = data.J_e
         a_ref = tool_acceleration_ref(
             reference.p, reference.R, reference.v, reference.w, reference.a, reference.alpha,
-            data.p_e, data.R_e, J @ mu, self.K_P, self.K_D,
+            data.p_e, data.R_e, J @ mu, self.K_P, self.K_D, self.integral, self.dt,
         )
         if s.u_fast_law == "free_floating":
             J_task = generalized_jacobian(data)
