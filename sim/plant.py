@@ -1,14 +1,10 @@
 """The simulated ODIN plant: Pinocchio configuration + ``mu``, integrated at >= 1 kHz.
 
 Dynamics: the full model of :mod:`uvmsd.model` (Eq. 25, ``M(q) mu_dot + h(eta, q, mu) = tau``
-with buoyancy, added mass, damping and the ocean current, DESIGN.md section 2), assembled here by
-:class:`PlantDynamics` without the controller-only parts of :func:`uvmsd.model.evaluate` (tool
-Jacobian, the partition of Eq. 53). The hydrodynamic terms are the same per-body wrenches at the
-centres of buoyancy (CB): with ``J_k`` the local Jacobian of CB frame k and ``W_k = J_k o mu``
-(columns scaled by ``mu``), the bias acceleration ``J_dot_k mu`` is
-``sum_j crm(sum_{l<=j} W_k[:, l]) W_k[:, j]`` over the arm columns j (Featherstone's
-``a_i = sum_j v_j x S_j qdot_j`` written in frame k), so the only per-body Pinocchio calls are the
-Jacobians. The result is checked against :func:`uvmsd.model.forward_dynamics` in the tests.
+with buoyancy, added mass, damping and the ocean current, DESIGN.md section 2), the same
+assembly as the controller's (:func:`uvmsd.model.forward_dynamics`: :func:`uvmsd.model.dynamics`
+without the controller-only parts of :func:`uvmsd.model.evaluate`, then Pinocchio's tree-sparse
+Cholesky of ``M``). The tests check it against the independent reference model.
 Joint friction (:mod:`sim.actuators`) enters linearly implicitly: its slope ``K`` is added to
 ``M`` as ``dt K`` (backward Euler in the friction) so that a stiff Coulomb smoothing stays
 stable at the plant rate.
@@ -16,7 +12,7 @@ stable at the plant rate.
 Integrator (the choice). Measured on ODIN + Bravo 7 without gravity, damping, current or
 inputs, 60 s at 1 kHz, worst relative error of the kinetic energy ``1/2 mu^T M mu`` sampled
 every 0.5 s; cost per step = best of batches on the 2-core build machine while other jobs ran
-(``PlantDynamics.accelerations`` alone ~31 us; ``uvmsd.model.forward_dynamics`` ~45-60 us):
+(the dynamics alone were ~31 us then):
 
 =========  ============  ==========================  =========================  ==============
 method     evals/step    drift, brisk state (*)      drift, wrist at ~10 rad/s  us/step
@@ -54,99 +50,19 @@ from typing import Literal
 import numpy as np
 import pinocchio as pin
 
-from uvmsd.model import ModelData, UvmsModel, configuration, eta_of, evaluate
-from uvmsd.model.spatial import crf_rows, crm_rows
+from uvmsd.model import (
+    ModelData,
+    UvmsModel,
+    configuration,
+    eta_of,
+    evaluate,
+    forward_dynamics,
+    solve_M,
+)
 
 from .actuators import JointFriction
 
-_LOCAL = pin.ReferenceFrame.LOCAL
-_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-
 Integrator = Literal["verlet", "rk4"]
-
-
-def _crm_bilinear() -> np.ndarray:
-    """``B`` (36 x 6) with ``crm(c) w = (c outer w).ravel() @ B`` (``[lin; ang]`` twists)."""
-    out = np.zeros((36, 6))
-    eye = np.eye(6)
-    for j in range(6):
-        for k in range(6):
-            out[6 * j + k] = crm_rows(eye[j][None], eye[k][None])[0]
-    return out
-
-
-class PlantDynamics:
-    """``mu_dot = (M + K)^-1 (tau - h)`` of the full model (Eq. 25) for the simulator.
-
-    One instance per thread (it owns Pinocchio data). ``K`` is an optional diagonal (size
-    ``n``, on the joint rows) for linearly implicit damping; ``None`` is the plain forward
-    dynamics.
-    """
-
-    def __init__(self, model: UvmsModel):
-        self.model = model
-        rigid = model.rigid
-        self._pin = rigid.createData()
-        self._pin_buoyancy = model.buoyancy.createData()
-        nv = model.nv
-        N = len(model.hydro_frames)
-        self._J = np.zeros((6 * N, nv))
-        self._J3 = self._J.reshape(N, 6, nv)
-        self._frames: list[tuple[int, int]] = []
-        for k, frame in enumerate(model.hydro_frames):
-            if frame < 0:
-                self._J[6 * k : 6 * k + 6] = model.vehicle_cb_jacobian
-            else:
-                self._frames.append((k, frame))
-        self._M_A = np.asarray(model.hydro_added_mass, float).reshape(N, 6, 6)
-        self._M_A_blockdiag = np.asarray(model.hydro_added_mass_blockdiag, float)
-        self._D_lin = np.asarray(model.hydro_linear_damping, float).reshape(N, 6)
-        self._D_quad = np.asarray(model.hydro_quadratic_damping, float).reshape(N, 6)
-        # cumulative column sums of the arm columns: C[:, :, j] = sum_{l <= 6 + j} W[:, :, l]
-        self._cumulative = np.triu(np.ones((nv, nv)))[:, 6:]
-        self._crm = _crm_bilinear()
-        self._mu_c = np.zeros(nv)
-        self._diag = np.arange(6, nv)
-
-    def accelerations(
-        self, qpin: np.ndarray, mu: np.ndarray, tau: np.ndarray, K: np.ndarray | None = None
-    ) -> np.ndarray:
-        """``mu_dot`` (body-fixed, Eq. 25) at ``qpin``, ``mu`` under the generalized force
-        ``tau = [tau_v; tau_m]`` (N, N m; ``tau_v`` body axes at the body origin). Real-time."""
-        model, pd = self.model, self._pin
-        rigid = model.rigid
-        pin.computeJointJacobians(rigid, pd, qpin)  # forward kinematics, world Jacobians
-        pin.crba(rigid, pd, qpin)  # upper triangle of M_RB
-        h = pin.nonLinearEffects(rigid, pd, qpin, mu) + pin.computeGeneralizedGravity(
-            model.buoyancy, self._pin_buoyancy, qpin
-        )
-        J = self._J
-        for k, frame in self._frames:
-            J[6 * k : 6 * k + 6] = pin.getFrameJacobian(rigid, pd, frame, _LOCAL)
-        W = self._J3 * mu
-        C = W @ self._cumulative
-        bias = (C @ W[:, :, 6:].transpose(0, 2, 1)).reshape(-1, 36) @ self._crm  # J_dot mu
-        V = C[:, :, -1]
-        if model.has_current:
-            self._mu_c[:3] = pd.oMi[1].rotation.T @ model.current
-            U = self._J3 @ self._mu_c
-            V = V - U
-            bias += crm_rows(V, U)
-        M_A = self._M_A
-        P = (M_A @ V[..., None])[..., 0]
-        w = (M_A @ bias[..., None])[..., 0] + crf_rows(V, P)
-        w += (self._D_lin + self._D_quad * np.abs(V)) * V
-        h += J.T @ w.ravel()
-        M = pd.M
-        M += J.T @ (self._M_A_blockdiag @ J)
-        if K is not None:
-            M[self._diag, self._diag] += K
-        pin.cholesky.decompose(rigid, pd)
-        return pin.cholesky.solve(rigid, pd, tau - h)
-
-    def resolve(self, f: np.ndarray) -> np.ndarray:
-        """``(M + K)^-1 f`` with the factorization of the last :meth:`accelerations` call."""
-        return pin.cholesky.solve(self.model.rigid, self._pin, np.array(f, float))
 
 
 @dataclass
@@ -188,7 +104,7 @@ class Plant:
         self.dt = float(dt)
         self.integrator = integrator
         self.friction = friction
-        self.dynamics = PlantDynamics(model)
+        self._dyn = ModelData(model)  # the integrator's (M, h and the factorization of M + K)
         self._data = ModelData(model)  # for the metrics only (tool pose, energy)
         self.t = 0.0
         self.qpin = configuration(np.zeros(6), np.zeros(model.n))
@@ -294,14 +210,25 @@ class Plant:
         self._K[:] = self.dt * slope  # backward Euler over the step: L-stable
         return f, self._K
 
+    def accelerations(
+        self, qpin: np.ndarray, mu: np.ndarray, tau: np.ndarray, K: np.ndarray | None = None
+    ) -> np.ndarray:
+        """``mu_dot = (M + diag(0, K))^-1 (tau - h)`` of the full model at ``qpin``, ``mu``
+        (:func:`uvmsd.model.forward_dynamics`; ``K`` the implicit joint diagonal). Real-time."""
+        return forward_dynamics(self.model, self._dyn, qpin, mu, tau, K)
+
+    def _resolve(self, f: np.ndarray) -> np.ndarray:
+        """``(M + K)^-1 f`` with the factorization of the last :meth:`accelerations` call."""
+        return solve_M(self.model, self._dyn, f)
+
     def _verlet(self, tau: np.ndarray) -> None:
-        dyn, dt = self.dynamics, self.dt
+        dt = self.dt
         if self._a is None:
             f, K = self._forces(self.mu, tau, True)
-            self._a = dyn.accelerations(self.qpin, self.mu, f, K)
+            self._a = self.accelerations(self.qpin, self.mu, f, K)
             self._a_prev = self._a.copy()
         elif (tau != self._a_tau).any():
-            delta = dyn.resolve(tau - self._a_tau)
+            delta = self._resolve(tau - self._a_tau)
             self._a += delta
             self._a_prev += delta
         self._a_tau[:] = tau
@@ -310,16 +237,16 @@ class Plant:
         self.qpin = pin.integrate(self.model.rigid, self.qpin, dt * mu_half)
         f, K = self._forces(mu_half, tau, True)
         # predicted mu_{k+1}: the acceleration extrapolated linearly from the last two steps
-        a_next = dyn.accelerations(self.qpin, mu_half + dt * a - 0.5 * dt * self._a_prev, f, K)
+        a_next = self.accelerations(self.qpin, mu_half + dt * a - 0.5 * dt * self._a_prev, f, K)
         self.mu = mu_half + 0.5 * dt * a_next
         self._a_prev, self._a = a, a_next
 
     def _rk4(self, tau: np.ndarray) -> None:
-        dyn, dt, rigid = self.dynamics, self.dt, self.model.rigid
+        dt, rigid = self.dt, self.model.rigid
         q0, mu0 = self.qpin, self.mu
 
         def f(q: np.ndarray, mu: np.ndarray) -> np.ndarray:
-            return dyn.accelerations(q, mu, self._forces(mu, tau, False)[0])
+            return self.accelerations(q, mu, self._forces(mu, tau, False)[0])
 
         k1 = f(q0, mu0)
         mu2 = mu0 + 0.5 * dt * k1

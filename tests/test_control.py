@@ -14,7 +14,6 @@ from hypothesis import strategies as st
 
 from uvmsd.config import load_config, parse_config
 from uvmsd.control import (
-    ControlSettings,
     StateEstimate,
     ToolReference,
     make_controller,
@@ -30,8 +29,16 @@ from uvmsd.control.laws import (
     vehicle_wrench,
 )
 from uvmsd.control.linalg import orientation_error, so3_log, sr_pinv, wrap_angle
+from uvmsd.control.settings import ControlSettings as Settings
 from uvmsd.model import ModelData, build_model, configuration, evaluate, forward_dynamics
 from uvmsd.model.kinematics import J_v_inv, rotation_rpy, rpy_from_rotation
+
+
+def ControlSettings(**kwargs) -> Settings:
+    """The plants of this file (``forward_dynamics``) have no joint friction, so the exact
+    model the identities need has the controller's friction feed-forward off."""
+    return Settings(**{"friction_coulomb": 0.0, "friction_viscous": 0.0, **kwargs})
+
 
 ROOT = Path(__file__).resolve().parents[1]
 Q_NOMINAL = np.array([0.1, 1.8, 1.0, 1.3, 1.3, -1.0])  # well-conditioned Bravo posture

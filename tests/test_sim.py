@@ -7,19 +7,19 @@ import math
 from pathlib import Path
 
 import numpy as np
-import pinocchio as pin
 import pytest
 
 from sim.actuators import JointActuators, JointFriction, quantize, saturate
 from sim.backend import SimBackend, SimOptions, passive_equilibrium
 from sim.disturbance import Disturbance, RandomSpec, WaveSpec, wave_wrench
-from sim.plant import Plant, PlantDynamics
+from sim.plant import Plant
 from sim.sensors import SensorSpec
 from sim.thrusters import Thrusters, configuration_matrix
 from tests.plants import random_plant
+from tests.reference_model import Reference
 from uvmsd.backend import Command, Lifecycle
 from uvmsd.config import load_config
-from uvmsd.model import ModelData, build_model, configuration, evaluate, forward_dynamics
+from uvmsd.model import ModelData, build_model, configuration, evaluate
 
 ROOT = Path(__file__).resolve().parents[1]
 Q0 = np.array([0.0, 0.5, -0.5, 0.0, 0.3, 0.0])
@@ -78,17 +78,28 @@ def hold_arm(hold):
 
 @pytest.mark.parametrize("seed", range(4))
 def test_dynamics_match_the_model(seed):
-    """PlantDynamics (sim) and uvmsd.model.forward_dynamics agree on random plants and states,
-    current included: two assemblies of Eq. 25."""
-    model = build_model(random_plant(seed, current=True))
-    dyn, data = PlantDynamics(model), ModelData(model)
+    """The plant's accelerations (the model's Cholesky forward dynamics, with and without the
+    implicit friction diagonal K) agree with an independent assembly of Eq. 25 on random plants
+    and states, current included: the reference model's M and h (tests/reference_model.py, no
+    Pinocchio), solved by numpy."""
+    plant_cfg = random_plant(seed, current=True)
+    model, ref = build_model(plant_cfg), Reference(plant_cfg)
+    plant = Plant(model)
     rng = np.random.default_rng(seed)
     for _ in range(5):
-        qpin = pin.randomConfiguration(model.rigid, -np.ones(model.nq), np.ones(model.nq))
+        eta = np.concatenate([rng.uniform(-1, 1, 3), rng.uniform(-1.2, 1.2, 3)])
+        q = rng.uniform(-3.0, 3.0, model.n)
+        qpin = configuration(eta, q)
         mu, tau = rng.normal(size=model.nv), 10.0 * rng.normal(size=model.nv)
-        expected = forward_dynamics(model, data, qpin, mu, tau)
-        got = dyn.accelerations(qpin, mu, tau)
-        assert np.allclose(got, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
+        M, h = ref.mass_matrix(q), ref.h(eta, q, mu)
+        K = rng.uniform(0.0, 2.0, model.n)
+        for k in (None, K):
+            MK = M.copy()
+            if k is not None:
+                MK[6:, 6:] += np.diag(k)
+            expected = np.linalg.solve(MK, tau - h)
+            got = plant.accelerations(qpin, mu, tau, k)
+            assert np.allclose(got, expected, rtol=1e-7, atol=1e-7 * np.abs(expected).max())
 
 
 def moving_plant(model, integrator):

@@ -6,7 +6,7 @@ purpose: large fast arm swing pushing the passive vehicle; the active damping tr
 duration: 14.0
 seed: 3
 initial:
-  q: [0.0, -1.6, 1.2, 0.0, -0.8, 0.0]
+  q: [1.17, 1.27, -1.37, 1.45, 1.51, 0.84]   # rad: tool ahead, right and below the sphere, mid-workspace
 reference:
   kind: swing
   start: 1.0

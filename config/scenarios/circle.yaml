@@ -6,7 +6,7 @@ purpose: tool circle, 0.1 m radius at 0.2 Hz, passive vehicle; tracking on a flo
 duration: 16.0
 seed: 2
 initial:
-  q: [0.0, -1.6, 1.2, 0.0, -0.8, 0.0]
+  q: [1.17, 1.27, -1.37, 1.45, 1.51, 0.84]   # rad: tool ahead, right and below the sphere, mid-workspace
 reference:
   kind: circle
   start: 1.0

@@ -7,6 +7,6 @@ seed: 5
 current: [0.2, 0.0, 0.0]                # m/s, NED: from the south, flowing north
 vehicle_gain: [300, 300, 300, 60, 60, 60]   # K_v, N/m and N m/rad
 initial:
-  q: [0.0, -1.6, 1.2, 0.0, -0.8, 0.0]
+  q: [1.17, 1.27, -1.37, 1.45, 1.51, 0.84]   # rad: tool ahead, right and below the sphere, mid-workspace
 reference:
   kind: hold

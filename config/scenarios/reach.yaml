@@ -5,7 +5,7 @@ purpose: tool step to a point 0.3 m away on a passive vehicle; convergence and s
 duration: 8.0
 seed: 1
 initial:
-  q: [0.0, -1.6, 1.2, 0.0, -0.8, 0.0]   # rad: arm forward and below the sphere
+  q: [1.17, 1.27, -1.37, 1.45, 1.51, 0.84]   # rad: tool ahead, right and below the sphere, mid-workspace
 reference:
   kind: move
   start: 1.0                            # s

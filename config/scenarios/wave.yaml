@@ -7,7 +7,7 @@ purpose: hold the tool still in the inertial frame while waves move the passive 
 duration: 20.0
 seed: 4
 initial:
-  q: [0.0, -1.6, 1.2, 0.0, -0.8, 0.0]
+  q: [1.17, 1.27, -1.37, 1.45, 1.51, 0.84]   # rad: tool ahead, right and below the sphere, mid-workspace
 reference:
   kind: hold
 disturbance:

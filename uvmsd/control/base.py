@@ -173,6 +173,7 @@ class Controller:
         )
         u_lim = np.minimum(np.maximum(u, lo), hi)
         limited = bool(np.any(u_lim != u))
+        b = b + self._friction(estimate.qdot + s.friction_lookahead * u_lim)
         tau = M @ u_lim + b
         if not (np.isfinite(tau).all() and np.isfinite(u_fast).all()):
             return self._safe_output("non-finite torque")
@@ -195,6 +196,14 @@ class Controller:
             torque_saturated=saturated,
             joint_limited=limited,
         )
+
+    def _friction(self, qdot: np.ndarray) -> np.ndarray:
+        """Joint friction feed-forward ``F_v qdot + F_c tanh(qdot / v_s)`` (N m) at the velocity
+        the arm is about to have: computed torque cancels the model, and a wrist link of
+        ~0.005 kg m^2 would otherwise need ~40 rad/s^2 of tracking error to break 0.2 N m of
+        Coulomb friction (an extension of Eq. 54; zero coefficients switch it off)."""
+        s = self.settings
+        return s.friction_viscous * qdot + s.friction_coulomb * np.tanh(qdot / s.friction_velocity)
 
     def _hold_safe(self, why: str) -> None:
         self.u_slow[:] = 0.0

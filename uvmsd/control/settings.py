@@ -79,6 +79,19 @@ class ControlSettings:
     steady tool error that unmodelled joint friction leaves (see ``laws.TaskIntegral``);
     ``K_I < K_P K_D`` keeps the error dynamics stable."""
 
+    friction_coulomb: float = 0.2
+    """Identified Coulomb friction of every joint (N m), compensated feed-forward (0 = off)."""
+
+    friction_viscous: float = 0.2
+    """Identified viscous friction of every joint (N m s/rad), compensated feed-forward."""
+
+    friction_velocity: float = 0.01
+    """Velocity (rad/s) over which the Coulomb feed-forward changes sign (tanh smoothing)."""
+
+    friction_lookahead: float = 0.02
+    """The feed-forward uses ``qdot + friction_lookahead u`` (s): the velocity the arm is about
+    to have, so that a joint at rest gets the push it needs to start."""
+
     integral_limit: float = 5.0
     """Bound of the integral term per task row (m/s^2, rad/s^2): anti-windup."""
 
@@ -181,9 +194,10 @@ class ControlSettings:
                 raise ValueError(f"q_0: expected finite numbers, found {self.q_0}")
             object.__setattr__(self, "q_0", q_0)
         for name in ("u_slow_limit", "singular_threshold", "coupling_threshold",
-                     "joint_limit_time"):
+                     "friction_velocity", "joint_limit_time"):
             _check(name, getattr(self, name), strict=True)
-        for name in ("coupling_min_sigma", "integral_limit", "posture_K", "posture_D", "damping",
+        for name in ("coupling_min_sigma", "integral_limit", "friction_coulomb", "friction_viscous",
+                     "friction_lookahead", "posture_K", "posture_D", "damping",
                      "joint_position_margin", "max_prediction"):
             _check(name, getattr(self, name), strict=False)
         if not 0.0 < self.prediction_blend <= 1.0:

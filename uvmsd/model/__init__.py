@@ -1,7 +1,16 @@
 """The UVMS model of the paper (Eqs. 1-45) on Pinocchio."""
 
 from .build import UvmsModel, build_model
-from .dynamics import ModelData, configuration, dynamics, eta_of, evaluate, forward_dynamics
+from .dynamics import (
+    ModelData,
+    configuration,
+    dynamics,
+    eta_of,
+    evaluate,
+    factorize,
+    forward_dynamics,
+    solve_M,
+)
 
 __all__ = [
     "ModelData",
@@ -11,5 +20,7 @@ __all__ = [
     "dynamics",
     "eta_of",
     "evaluate",
+    "factorize",
     "forward_dynamics",
+    "solve_M",
 ]

@@ -24,7 +24,7 @@ import pinocchio as pin
 
 from .build import UvmsModel
 from .kinematics import quaternion_rpy, rpy_from_quaternion
-from .spatial import crf_rows, crm_rows
+from .spatial import _CRF_BILINEAR, _CRM_BILINEAR
 
 _LOCAL = pin.ReferenceFrame.LOCAL
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -54,6 +54,8 @@ class ModelData:
     ``Jdot_mu_e`` (``J_e_dot mu``, the tool's classical acceleration at ``mu_dot = 0``, Eq. 60),
     ``p_e`` (NED, m) and ``R_e`` (NED <- tool), and the partially linearized arm
     ``M_star``, ``h_star`` (Eq. 53, passive vehicle) with ``M11_inv_M12``, ``M11_inv_h1``.
+    ``J_hydro`` is the stack of the CB-frame Jacobians; ``Jdot_hydro`` their time variation,
+    filled only on demand by :func:`hydro_jacobian_time_variation`.
     """
 
     def __init__(self, model: UvmsModel):
@@ -74,16 +76,26 @@ class ModelData:
         self.M11_inv_M12, self.M11_inv_h1 = self._M11_inv[:, :n], self._M11_inv[:, n]
         self._star = np.zeros((n, n + 1))  # [M* | h*]
         self.M_star, self.h_star = self._star[:, :n], self._star[:, n]
-        self.J_hydro = np.zeros((6 * N, nv))
+        self.J_hydro = np.zeros((6 * N, nv))  # local Jacobians of the N CB frames
+        self._J3_hydro = self.J_hydro.reshape(N, 6, nv)
         self.Jdot_hydro = np.zeros((6 * N, nv))
         self.mu_c = np.zeros(nv)
+        self._frames: list[tuple[int, int]] = []
         for k, frame in enumerate(model.hydro_frames):
             if frame < 0:
                 self.J_hydro[6 * k : 6 * k + 6] = model.vehicle_cb_jacobian
+            else:
+                self._frames.append((k, frame))
+        self._hydro_map = _hydro_map(model)
+        self._Q = np.zeros((N, 1, 84))  # per body [P | v_r outer v_r | v_r | |v_r| o v_r]
+        # cumulative column sums from the last vehicle column on: C[..., j] = sum_{l<=5+j} W[..., l]
+        self._cumulative = np.triu(np.ones((nv, nv)))[:, 5:]
+        self._joint_diag = (np.arange(6, nv), np.arange(6, nv))
         # Pinocchio fills only the upper triangle of M: flat indices to mirror it
         lower = np.tril_indices(nv, -1)
         self._lower = np.ravel_multi_index(lower, (nv, nv + 1))
         self._upper = np.ravel_multi_index((lower[1], lower[0]), (nv, nv + 1))
+        self._factored = False
 
 
 def evaluate(model: UvmsModel, data: ModelData, qpin: np.ndarray, mu: np.ndarray) -> ModelData:
@@ -92,9 +104,10 @@ def evaluate(model: UvmsModel, data: ModelData, qpin: np.ndarray, mu: np.ndarray
     Real-time: allocates only numpy temporaries. ``qpin`` is the Pinocchio configuration (see
     :func:`configuration`), ``mu = [nu; qdot]`` (body-fixed, rad/s). Eqs. 25, 36, 46-47, 53.
     """
-    dynamics(model, data, qpin, mu)
+    _assemble(model, data, qpin, mu)
     rigid, pd, tool = model.rigid, data.pin, model.tool_frame
     data.J_e[:] = pin.getFrameJacobian(rigid, pd, tool, _LWA)
+    pin.computeJointJacobiansTimeVariation(rigid, pd, qpin, mu)
     data.Jdot_mu_e[:] = pin.getFrameJacobianTimeVariation(rigid, pd, tool, _LWA) @ mu
     oMe = pin.updateFramePlacement(rigid, pd, tool)
     data.p_e[:] = oMe.translation
@@ -106,27 +119,87 @@ def evaluate(model: UvmsModel, data: ModelData, qpin: np.ndarray, mu: np.ndarray
 def dynamics(model: UvmsModel, data: ModelData, qpin: np.ndarray, mu: np.ndarray) -> ModelData:
     """Only ``M``, ``h`` and ``g`` of Eq. 25 (what a simulator needs); see :func:`evaluate`.
 
-    Leaves the Jacobians of every body in ``data.pin`` for the tool terms. Real-time.
+    Leaves the joint Jacobians (WORLD) and placements of every body in ``data.pin`` and the
+    CB-frame Jacobians in ``data.J_hydro``. Real-time.
     """
+    _assemble(model, data, qpin, mu)
+    return data
+
+
+def _assemble(model: UvmsModel, data: ModelData, qpin: np.ndarray, mu: np.ndarray) -> None:
+    """``M``, ``h``, ``g`` into ``data``."""
     rigid, pd = model.rigid, data.pin
-    pin.computeAllTerms(rigid, pd, qpin, mu)
-    pin.computeJointJacobiansTimeVariation(rigid, pd, qpin, mu)
-    J, Jd = data.J_hydro, data.Jdot_hydro
-    for k, frame in enumerate(model.hydro_frames):
-        if frame >= 0:
-            J[6 * k : 6 * k + 6] = pin.getFrameJacobian(rigid, pd, frame, _LOCAL)
-            Jd[6 * k : 6 * k + 6] = pin.getFrameJacobianTimeVariation(rigid, pd, frame, _LOCAL)
+    pin.computeJointJacobians(rigid, pd, qpin)  # forward kinematics, world joint Jacobians
+    pin.crba(rigid, pd, qpin)  # (upper triangle of) M_RB
+    nle = pin.nonLinearEffects(rigid, pd, qpin, mu)  # C_RB mu + g_RB
+    g_rigid = pin.computeGeneralizedGravity(rigid, pd, qpin)
+    g_buoyancy = pin.computeGeneralizedGravity(model.buoyancy, data.pin_buoyancy, qpin)
+    J = data.J_hydro
+    for k, frame in data._frames:
+        J[6 * k : 6 * k + 6] = pin.getFrameJacobian(rigid, pd, frame, _LOCAL)
+    V, P = _velocity_and_bias(data._J3_hydro, mu, data._cumulative)
 
     M = data.M
     np.add(pd.M, J.T @ (model.hydro_added_mass_blockdiag @ J), out=M)
     flat = data._Mh.reshape(-1)
     flat[data._lower] = flat[data._upper]  # mirror last: exactly symmetric
+    data._factored = False
 
-    g_buoyancy = pin.computeGeneralizedGravity(model.buoyancy, data.pin_buoyancy, qpin)
-    np.add(pd.g, g_buoyancy, out=data.g)
-    np.add(pd.nle, g_buoyancy, out=data.h)
-    data.h += J.T @ hydrodynamic_wrenches(model, data, qpin, mu).ravel()
-    return data
+    np.add(g_rigid, g_buoyancy, out=data.g)
+    np.add(nle, g_buoyancy, out=data.h)
+    data.h += J.T @ _wrenches(model, data, V, P).ravel()
+
+
+def _hydro_map(model: UvmsModel) -> np.ndarray:
+    """``G`` (N, 84, 6): body k's reaction wrench is ``Q_k @ G[k]`` with ``Q_k = [P_k.ravel(),
+    (v_r outer v_r).ravel(), v_r, |v_r| o v_r]`` (see :func:`_wrenches`): the rows are
+    ``M_A crm(e_a) e_b`` (bias), ``crf(e_a) M_A e_b`` (Kirchhoff), ``diag(D_lin)``,
+    ``diag(D_quad)``."""
+    M_A = np.asarray(model.hydro_added_mass, float).reshape(-1, 6, 6)
+    N = M_A.shape[0]
+    lin = np.asarray(model.hydro_linear_damping, float).reshape(N, 6)
+    quad = np.asarray(model.hydro_quadratic_damping, float).reshape(N, 6)
+    out = np.zeros((N, 84, 6))
+    crf3 = _CRF_BILINEAR.reshape(6, 6, 6)  # [a, c, i] = crf(e_a)[i, c]
+    for k in range(N):
+        out[k, :36] = _CRM_BILINEAR @ M_A[k].T
+        out[k, 36:72] = np.einsum("cb,aci->abi", M_A[k], crf3).reshape(36, 6)
+        out[k, 72:78] = np.diag(lin[k])
+        out[k, 78:] = np.diag(quad[k])
+    return out
+
+
+def _velocity_and_bias(J3: np.ndarray, mu: np.ndarray, cumulative: np.ndarray):
+    """Twists ``V = J_k mu`` ``(B, 6)`` and ``P_k`` ``(B, 6, 6)`` with the bias accelerations
+    ``J_dot_k mu = P_k.ravel() @ _CRM_BILINEAR`` (LOCAL) of the frames whose local Jacobians
+    are stacked in ``J3`` ``(B, 6, nv)``, from the Jacobians alone: with ``W_k = J_k o mu``
+    (columns scaled by ``mu``), ``J_dot_k mu = sum_j crm(sum_{l<j} W_k[:, l]) W_k[:, j]`` over
+    the arm columns j (Featherstone's ``a = sum_j v_parent(j) x S_j qdot_j`` in frame k; the
+    free-flyer's parent is the fixed world), so ``P_k = sum_j (sum_{l<j} W_k[:, l]) outer
+    W_k[:, j]``. A column of a joint that does not support frame k is zero, so the sums run
+    over its ancestors only."""
+    n = cumulative.shape[1] - 1
+    W = J3 * mu
+    C = W @ cumulative  # (B, 6, n + 1), C[..., n] = V
+    P = C[:, :, :n] @ W[:, :, 6:].transpose(0, 2, 1)
+    return C[:, :, n], P
+
+
+def _wrenches(model: UvmsModel, data: ModelData, V: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """Hydrodynamic wrenches ``(N, 6)`` from the absolute twists ``V`` and the bias outer
+    products ``P`` of the CB frames, as one batched matmul with :func:`_hydro_map`. With a
+    current ``a_r = J_dot mu + crm(v_r) u = J_dot mu + crm(v) u``: ``P += v outer u``."""
+    Q = data._Q[:, 0]
+    if model.has_current:
+        data.mu_c[:3] = data.pin.oMi[1].rotation.T @ model.current
+        U = data._J3_hydro @ data.mu_c
+        P = P + V[:, :, None] * U[:, None, :]
+        V = V - U
+    Q[:, :36] = P.reshape(-1, 36)
+    Q[:, 36:72] = (V[:, :, None] * V[:, None, :]).reshape(-1, 36)
+    Q[:, 72:78] = V
+    np.multiply(np.abs(V), V, out=Q[:, 78:])
+    return (data._Q @ data._hydro_map).reshape(-1, 6)
 
 
 def hydrodynamic_wrenches(
@@ -135,20 +208,25 @@ def hydrodynamic_wrenches(
     """Per-body hydrodynamic reaction wrenches ``(N, 6)`` at the CBs (body axes) at
     ``mu_dot = 0``: added-mass Kirchhoff terms with the current, and damping (see module doc).
 
-    Needs the Jacobian stacks of the last :func:`evaluate` for ``qpin``. Real-time.
+    Needs the Jacobian stacks of the last :func:`evaluate` / :func:`dynamics` for ``qpin``.
+    Real-time.
     """
-    J = data.J_hydro
-    A = data.Jdot_hydro @ mu
-    if model.has_current:
-        data.mu_c[:3] = data.pin.oMi[1].rotation.T @ model.current
-        V = J @ (mu - data.mu_c)
-        A += crm_rows(V.reshape(-1, 6), (J @ data.mu_c).reshape(-1, 6)).ravel()
-    else:
-        V = J @ mu
-    M_A = model.hydro_added_mass_blockdiag
-    kirchhoff = crf_rows(V.reshape(-1, 6), (M_A @ V).reshape(-1, 6)).ravel()
-    damping = (model.hydro_linear_damping + model.hydro_quadratic_damping * np.abs(V)) * V
-    return (M_A @ A + kirchhoff + damping).reshape(-1, 6)
+    V, P = _velocity_and_bias(data._J3_hydro, mu, data._cumulative)
+    return _wrenches(model, data, V, P)
+
+
+def hydro_jacobian_time_variation(
+    model: UvmsModel, data: ModelData, qpin: np.ndarray, mu: np.ndarray
+) -> np.ndarray:
+    """``data.Jdot_hydro``: the LOCAL Jacobian time variations of the CB frames (zero for the
+    vehicle's, whose local Jacobian is constant). Not on the hot path; calls
+    ``computeJointJacobiansTimeVariation`` on ``data.pin``."""
+    rigid, pd = model.rigid, data.pin
+    pin.computeJointJacobiansTimeVariation(rigid, pd, qpin, mu)
+    Jd = data.Jdot_hydro
+    for k, frame in data._frames:
+        Jd[6 * k : 6 * k + 6] = pin.getFrameJacobianTimeVariation(rigid, pd, frame, _LOCAL)
+    return Jd
 
 
 def _partition(data: ModelData) -> None:
@@ -158,9 +236,38 @@ def _partition(data: ModelData) -> None:
     np.subtract(data._Mh[6:, 6:], data.M12.T @ data._M11_inv, out=data._star)
 
 
+def factorize(model: UvmsModel, data: ModelData, K: np.ndarray | None = None) -> None:
+    """Factor ``M + diag(0, K)`` of the last :func:`dynamics` / :func:`evaluate` in place
+    (Pinocchio's tree-sparse Cholesky in ``data.pin``), for :func:`solve_M`. ``K`` (size n,
+    on the joint rows) is an optional diagonal, e.g. a linearly implicit joint damping
+    ``dt * d(friction)/d(qdot)``; ``data.M`` itself is left without it. Real-time."""
+    pd = data.pin
+    pd.M[:] = data.M
+    if K is not None:
+        pd.M[data._joint_diag] += K
+    pin.cholesky.decompose(model.rigid, pd)
+    data._factored = True
+
+
+def solve_M(model: UvmsModel, data: ModelData, rhs: np.ndarray) -> np.ndarray:
+    """``(M + diag(0, K))^-1 rhs`` with the factorization of the last :func:`factorize` or
+    :func:`forward_dynamics` (a new array). Real-time."""
+    if not data._factored:
+        raise RuntimeError("solve_M needs factorize() or forward_dynamics() after dynamics()")
+    return pin.cholesky.solve(model.rigid, data.pin, np.array(rhs, float))
+
+
 def forward_dynamics(
-    model: UvmsModel, data: ModelData, qpin: np.ndarray, mu: np.ndarray, tau: np.ndarray
+    model: UvmsModel,
+    data: ModelData,
+    qpin: np.ndarray,
+    mu: np.ndarray,
+    tau: np.ndarray,
+    K: np.ndarray | None = None,
 ) -> np.ndarray:
-    """``mu_dot = M^-1 (tau - h)`` (Eq. 25 solved for the accelerations)."""
+    """``mu_dot = (M + diag(0, K))^-1 (tau - h)`` (Eq. 25 solved for the accelerations; ``K``
+    an optional diagonal on the joint rows, see :func:`factorize`). Leaves the factorization
+    for :func:`solve_M`. Real-time."""
     dynamics(model, data, qpin, mu)
-    return np.linalg.solve(data.M, tau - data.h)
+    factorize(model, data, K)
+    return pin.cholesky.solve(model.rigid, data.pin, tau - data.h)

@@ -13,7 +13,7 @@ import numpy as np
 import pinocchio as pin
 
 from .build import UvmsModel
-from .dynamics import ModelData, hydrodynamic_wrenches
+from .dynamics import ModelData, hydro_jacobian_time_variation, hydrodynamic_wrenches
 from .kinematics import J_v
 from .spatial import crf, crf_bar, crm, motion_transform, skew, spatial_inertia
 
@@ -125,7 +125,8 @@ def coriolis_matrix(model: UvmsModel, data: ModelData, qpin: np.ndarray, mu: np.
     """
     C = pin.computeCoriolisMatrix(model.rigid, data.pin, qpin, mu).copy()
     V = _hydro_velocities(model, data, mu)
-    J, Jd = data.J_hydro, data.Jdot_hydro
+    J = data.J_hydro
+    Jd = hydro_jacobian_time_variation(model, data, qpin, mu)
     for k, M_A in enumerate(model.hydro_added_mass):
         rows = slice(6 * k, 6 * k + 6)
         v = V[k]
