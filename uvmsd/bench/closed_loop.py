@@ -18,6 +18,8 @@ from ..closedloop import run as run_scenario
 from ..control import CONTROLLERS
 from ..scenario import load_scenario, scenario_names
 
+NAME = "closed-loop"
+HELP = "every scenario x controller in lock-step with the simulated ODIN; table and plots"
 BEGIN, END = "<!-- closed-loop:begin -->", "<!-- closed-loop:end -->"
 SWEEP_K_d = (0.0, 1.0, 3.0, 10.0)
 PREDICTIONS = ("hold", "constant_velocity", "model")
@@ -140,3 +142,21 @@ def _plot(path: Path, name: str, traces: dict[str, Trace]) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+def add_arguments(parser: Any) -> None:
+    parser.add_argument("--results", default="results", help="folder for the PNG plots")
+    parser.add_argument("--duration", type=float, help="seconds per run (default: scenario's)")
+    parser.add_argument("--readme", help="write the table into this README's results section")
+
+
+def main(args: Any, cfg: Any) -> int:
+    """Run everything; print the table (or JSON) and optionally update the README."""
+    import json
+
+    result = run(cfg, Path(args.results), args.duration, progress=not args.json)
+    table = markdown(result)
+    print(json.dumps(result) if args.json else table)
+    if args.readme:
+        write_readme(Path(args.readme), table)
+    return 0

@@ -17,6 +17,9 @@ import pinocchio as pin
 from ..model import ModelData, UvmsModel, build_model, configuration, evaluate
 from .timing import interleaved, stats
 
+NAME = "model"
+HELP = "one full model evaluation vs bare Pinocchio, and the cost against the DOF"
+
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
@@ -85,3 +88,24 @@ def markdown(result: dict) -> str:
             f"{row['baseline_median_us']} | {row['ratio']} |"
         )
     return "\n".join(lines)
+
+
+def add_arguments(parser: Any) -> None:
+    parser.add_argument("--calls", type=int, default=20000, help="timed calls")
+
+
+def main(args: Any, cfg: Any) -> int:
+    """Print the figures (a table, or JSON)."""
+    import json
+
+    result = run(cfg.plant, calls=args.calls)
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    print(
+        f"full evaluation, {result['dof']} DOF: median {result['median_us']} µs, p99 "
+        f"{result['p99_us']} µs; bare Pinocchio median {result['baseline_median_us']} µs; "
+        f"ratio {result['ratio']}"
+    )
+    print(markdown(result))
+    return 0
