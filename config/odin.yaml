@@ -189,8 +189,15 @@ manipulator:
   end_effector: {xyz: [0, -0.12, 0], rpy: [0, 0, -1.5707963267948966]}
 
 # ---------------------------------------------------------------------------------- control
+# Every key of ControlSettings (uvmsd/control/settings.py, documented there) may be set here.
 control:
   controller: two_time_scale      # two_time_scale | no_damping | fixed_base (default two_time_scale)
+  # u_slow (Eqs. 64-65) damps the translation only: ODIN's rotation is overdamped (CG 5 cm below
+  # CB, 130 N m s/rad) and the arm's coupling to yaw is tiny (sigma_min of M12 ~ 2e-4), while
+  # translation has no restoring force at all (DESIGN.md 6b).
+  damp_dofs: [u, v, w]
+  K_d: [1, 1, 1, 1, 1, 1]         # 1/s, Eq. 65 (the arm-swing sweep in the README shows the trade)
+  u_slow_limit: 20.0              # rad/s^2
 
 # ------------------------------------------------------------------------------------- loop
 loop:

@@ -1,5 +1,5 @@
-# arm-swing: a large, fast lateral swing of the tool (0.25 m at 0.5 Hz) that pushes the passive
-# vehicle around (sway and yaw). This is where the paper's active damping (u_slow, Eqs. 64-66)
+# arm-swing: a large, fast fore-and-aft swing of the tool (0.2 m at 0.5 Hz) that pushes the
+# passive vehicle around (surge and pitch). This is where the paper's active damping (u_slow, Eqs. 64-66)
 # can act: it cancels the vehicle motion that the arm's own motion causes, within the arm's
 # travel (DESIGN.md 6b: the arm cannot change the total momentum).
 purpose: large fast arm swing pushing the passive vehicle; the active damping trade
@@ -10,6 +10,6 @@ initial:
 reference:
   kind: swing
   start: 1.0
-  amplitude: [0.0, 0.25, 0.0]           # m, NED: east-west
+  amplitude: [0.2, 0.0, 0.0]            # m, NED: north-south (the arm's widest free travel here)
   frequency_hz: 0.5
   ramp: 2.0

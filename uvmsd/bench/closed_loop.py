@@ -21,7 +21,8 @@ from ..scenario import load_scenario, scenario_names
 NAME = "closed-loop"
 HELP = "every scenario x controller in lock-step with the simulated ODIN; table and plots"
 BEGIN, END = "<!-- closed-loop:begin -->", "<!-- closed-loop:end -->"
-SWEEP_K_d = (0.0, 1.0, 3.0, 10.0)
+SWEEP_K_d = (0.0, 1.0, 3.0, 10.0, 30.0)
+SWEEP_U_SLOW_LIMIT = 50.0  # rad/s^2: high enough that the sweep measures K_d, not the limit
 PREDICTIONS = ("hold", "constant_velocity", "model")
 
 
@@ -53,7 +54,8 @@ def run(cfg: Any, results: Path, duration: float | None = None, progress: bool =
     for K_d in SWEEP_K_d:
         _note(f"arm-swing / two_time_scale / K_d {K_d}", progress)
         summary, _ = run_scenario(
-            cfg, swing, "two_time_scale", duration, settings_changes={"K_d": (K_d,) * 6}
+            cfg, swing, "two_time_scale", duration,
+            settings_changes={"K_d": (K_d,) * 6, "u_slow_limit": SWEEP_U_SLOW_LIMIT},
         )
         summary["K_d"] = K_d
         out["sweep"].append(summary)
@@ -94,8 +96,8 @@ def markdown(result: dict) -> str:
         )
     lines += [
         "",
-        "Active damping gain sweep (`arm-swing`, `two_time_scale`, `K_d` of Eq. 65 on all six "
-        "DOF; `K_d = 0` is `no_damping` with the same code path):",
+        "Active damping gain sweep (`arm-swing`, `two_time_scale`, `K_d` of Eq. 65 on the "
+        "configured `damp_dofs`, `u_slow_limit` 50 rad/s^2; `K_d = 0` keeps the rest of Eq. 64):",
         "",
         "| K_d (1/s) | vehicle speed RMS (mm/s) | vehicle drift RMS (mm) | tool RMS (mm) | "
         "u_slow sat. |",
