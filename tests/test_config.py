@@ -208,8 +208,8 @@ def test_non_positive_volume() -> None:
 
 
 def test_missing_required_key_names_the_parent_line() -> None:
-    assert only_problem(edit("  volume: 0.1\n", "")) == (
-        f"{F}:1: vehicle.volume: expected a number > 0 (m^3),"
+    assert only_problem(edit("  mass: 98.0\n", "")) == (
+        f"{F}:1: vehicle.mass: expected a number > 0 (kg),"
         " found nothing (required key is missing)"
     )
 
@@ -387,3 +387,13 @@ def test_arbitrary_text_raises_only_config_error(text: str) -> None:
         parse_config(MINIMAL + text, "fuzz.yaml")
     except ConfigError as e:
         assert e.problems and all(p.startswith("fuzz.yaml:") for p in e.problems)
+
+
+def test_volume_defaults_to_no_buoyancy_when_absent():
+    """Hydrostatic keys default sensibly (DESIGN.md 3): a body without a volume has none."""
+    cfg = parse_config(
+        "vehicle: {mass: 10, inertia: [1, 1, 1]}\n"
+        "manipulator: {links: [{dh: {a: 0.1}, mass: 1, inertia: [0.01, 0.01, 0.01]}]}\n",
+        "dry.yaml",
+    )
+    assert cfg.vehicle.volume == 0.0 and cfg.manipulator.links[0].volume == 0.0

@@ -99,7 +99,8 @@ class Body(Section):
     inertia: np.ndarray = array(
         3, 3, diagonal=True, check=_spd_inertia, unit="kg m^2", doc="about the CG, body axes"
     )
-    volume: float = param(gt=0, unit="m^3", doc="displaced volume")
+    # a hydrostatic key: absent = no buoyancy (DESIGN.md 3), but a volume written must be > 0
+    volume: float = param(0.0, gt=0, unit="m^3", doc="displaced volume (default: none)")
     center_of_buoyancy: np.ndarray = array(3, default=0.0, unit="m")
     added_mass: np.ndarray = array(
         6, 6, default=0.0, diagonal=True, check=_psd, doc="M_A at the CB, [linear; angular]"
