@@ -559,3 +559,13 @@ def test_vehicle_wrench_sign():
     tau_v = vehicle_wrench(np.array([0, 0, 0, 0, 0, math.radians(179)]),
                            np.array([0, 0, 0, 0, 0, math.radians(-179)]), np.full(6, 1.0))
     assert tau_v[5] == pytest.approx(math.radians(2), abs=1e-9)
+
+
+def test_vehicle_damping_opposes_the_velocity():
+    """The K_vd extension of Eq. 48 is a damper: its wrench does negative work on nu."""
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        eta = np.concatenate([rng.normal(size=3), rng.uniform(-0.5, 0.5, 3)])
+        nu = rng.normal(size=6)
+        tau_v = vehicle_wrench(eta, eta, np.zeros(6), nu, np.full(6, 50.0))
+        assert tau_v @ nu < 0.0

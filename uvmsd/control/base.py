@@ -60,6 +60,7 @@ class Controller:
         self._t_fast = math.nan
         self.K_d = _as6(settings.K_d)
         self.K_v = _as6(settings.K_v)
+        self.K_vd = _as6(settings.K_vd)
         self.task_rows = 6 if settings.task == "pose" else 3
         if settings.q_0 is not None and len(settings.q_0) != n:
             raise ValueError(f"q_0: expected {n} values (one per joint), found {len(settings.q_0)}")
@@ -93,7 +94,7 @@ class Controller:
         self.u_slow_saturated = False
         self.integral.reset()
         self._t_fast = math.nan
-        self.tau_v = None if s.passive else vehicle_wrench(estimate.eta, self.eta_d, self.K_v)
+        self.tau_v = None if s.passive else self._vehicle_wrench(estimate)
         self._reset_counters()
         self._reset(estimate, reference)
 
@@ -104,7 +105,7 @@ class Controller:
         try:
             with np.errstate(all="ignore"):
                 if not self.settings.passive:
-                    self.tau_v = vehicle_wrench(estimate.eta, self.eta_d, self.K_v)
+                    self.tau_v = self._vehicle_wrench(estimate)
                 self._slow(t, estimate, data)
             held = self.u_slow if self.tau_v is None else np.concatenate((self.u_slow, self.tau_v))
             if not np.isfinite(held).all():
@@ -196,6 +197,10 @@ class Controller:
             torque_saturated=saturated,
             joint_limited=limited,
         )
+
+    def _vehicle_wrench(self, estimate: StateEstimate) -> np.ndarray:
+        """Eq. 48 (with the optional damping ``K_vd``) at the estimate."""
+        return vehicle_wrench(estimate.eta, self.eta_d, self.K_v, estimate.nu, self.K_vd)
 
     def _friction(self, qdot: np.ndarray) -> np.ndarray:
         """Joint friction feed-forward ``F_v qdot + F_c tanh(qdot / v_s)`` (N m) at the velocity

@@ -25,13 +25,25 @@ def vehicle_error(eta: np.ndarray, eta_d: np.ndarray) -> np.ndarray:
     return e
 
 
-def vehicle_wrench(eta: np.ndarray, eta_d: np.ndarray, K_v: np.ndarray) -> np.ndarray:
+def vehicle_wrench(
+    eta: np.ndarray,
+    eta_d: np.ndarray,
+    K_v: np.ndarray,
+    nu: np.ndarray | None = None,
+    K_vd: np.ndarray | None = None,
+) -> np.ndarray:
     """Vehicle P controller ``tau_v = -J_v^-1(eta) K_v (eta - eta_d)`` (Eq. 48).
 
     ``tau_v`` is the body wrench [N; N m] at the body origin, body axes; ``K_v`` (6) in N/m and
-    N m/rad acts on the NED position error and the wrapped Euler angle error.
+    N m/rad acts on the NED position error and the wrapped Euler angle error. With ``K_vd``
+    (N s/m, N m s/rad) and ``nu``, the damping ``-J_v^-1 K_vd J_v nu`` (``eta_dot`` of Eq. 1) is
+    added: an extension for station keeping, where thruster lag and MAVLink-rate sensing make
+    the pure P law oscillate.
     """
-    return -J_v_inv(eta) @ (K_v * vehicle_error(eta, eta_d))
+    e = K_v * vehicle_error(eta, eta_d)
+    if K_vd is not None and nu is not None:
+        e = e + K_vd * (J_v(eta) @ nu)
+    return -J_v_inv(eta) @ e
 
 
 def tool_acceleration_ref(

@@ -14,7 +14,7 @@ from typing import Literal
 DOF_NAMES = ("u", "v", "w", "p", "q", "r")
 """Body-fixed vehicle DOF in the order of ``nu`` (surge, sway, heave, roll, pitch, yaw rate)."""
 
-_GAINS_6 = ("K_P", "K_D", "K_I", "K_d", "K_v")
+_GAINS_6 = ("K_P", "K_D", "K_I", "K_d", "K_v", "K_vd")
 
 
 def _six(name: str, value: object) -> tuple[float, ...]:
@@ -102,6 +102,11 @@ class ControlSettings:
     K_v: tuple[float, ...] = (0.0,) * 6
     """Eq. 48 vehicle P gain on ``eta - eta_d``: N/m (x y z) and N m/rad (roll pitch yaw).
     All zero = passive vehicle (``tau_v = None``, nothing is sent to the thrusters)."""
+
+    K_vd: tuple[float, ...] = (0.0,) * 6
+    """Damping added to Eq. 48 on ``eta_dot``: N s/m (x y z) and N m s/rad (an extension: the
+    paper's P law oscillates against thruster lag and MAVLink-rate sensing). 0 = pure Eq. 48;
+    ignored when ``K_v`` is all zero (passive vehicle)."""
 
     damp_dofs: tuple[str, ...] | None = None
     """Body DOF that ``u_slow`` damps (Eqs. 57, 64), names from ``u v w p q r`` (indices
