@@ -173,13 +173,13 @@ class Controller:
             s.joint_position_margin, s.joint_limit_time,
         )
         u_lim = np.minimum(np.maximum(u, lo), hi)
-        limited = bool(np.any(u_lim != u))
+        limited = bool((u_lim != u).any())
         b = b + self._friction(estimate.qdot + s.friction_lookahead * u_lim)
         tau = M @ u_lim + b
-        if not (np.isfinite(tau).all() and np.isfinite(u_fast).all()):
+        if not _finite(tau, u_fast):
             return self._safe_output("non-finite torque")
         tau_c = np.minimum(np.maximum(tau, -model.tau_max), model.tau_max)
-        saturated = bool(np.any(tau_c != tau))
+        saturated = bool((tau_c != tau).any())
         if saturated:
             u_lim = np.linalg.solve(M, tau_c - b)
             self.saturation_count += 1

@@ -16,7 +16,7 @@ from uvmsd.model.kinematics import rotation_rpy
 
 from .base import Controller
 from .laws import tool_acceleration_ref
-from .linalg import sr_pinv
+from .linalg import TaskInverse
 from .settings import ControlSettings
 from .types import ControlOutput, StateEstimate, ToolReference
 
@@ -43,6 +43,7 @@ class FixedBaseController(Controller):
         self._h2_motion = np.zeros(model.n)
         self._jdot_qdot = np.zeros(6)
         self._J_B = np.zeros((6, model.n))
+        self._inverse = TaskInverse(settings.singular_threshold, settings.damping)
 
     def _reset(self, estimate: StateEstimate, reference: ToolReference) -> None:
         eta = estimate.eta
@@ -61,16 +62,22 @@ class FixedBaseController(Controller):
         Rt = d0.pin.oMi[1].rotation.T
         self._jdot_qdot[:3] = Rt @ d0.Jdot_mu_e[:3]
         self._jdot_qdot[3:] = Rt @ d0.Jdot_mu_e[3:]
+        self._inverse.update(self._arm_jacobian(data)[: self.task_rows])
+
+    def _arm_jacobian(self, data: ModelData) -> np.ndarray:
+        """``J_m'`` of Eq. 2: the tool twist from ``qdot`` in vehicle axes (6 x n)."""
+        Rt = data.pin.oMi[1].rotation.T
+        J_B = self._J_B
+        J_B[:3] = Rt @ data.J_e[:3, 6:]
+        J_B[3:] = Rt @ data.J_e[3:, 6:]
+        return J_B
 
     def _fast(
         self, t: float, estimate: StateEstimate, reference: ToolReference, data: ModelData
     ) -> ControlOutput:
-        s = self.settings
         oMb = data.pin.oMi[1]
         Rt = oMb.rotation.T
-        J_B = self._J_B
-        J_B[:3] = Rt @ data.J_e[:3, 6:]  # J_m' of Eq. 2
-        J_B[3:] = Rt @ data.J_e[3:, 6:]
+        J_B = self._arm_jacobian(data)
         R0t, x0 = self._R0.T, self._x0
         a_ref = tool_acceleration_ref(
             R0t @ (reference.p - x0), R0t @ reference.R, R0t @ reference.v, R0t @ reference.w,
@@ -80,7 +87,7 @@ class FixedBaseController(Controller):
         )
         k = self.task_rows
         J_task = J_B[:k]
-        J_pinv, _ = sr_pinv(J_task, s.singular_threshold, s.damping)
+        J_pinv = self._inverse.apply(J_task)
         u_null = self._posture(estimate)
         u_fast = J_pinv @ (a_ref[:k] - self._jdot_qdot[:k] - J_task @ u_null) + u_null
         b = self._h2_motion + data.g[6:]

@@ -93,6 +93,7 @@ class TaskIntegral:
         self.K_I = np.asarray(K_I, float)
         self.limit = float(limit)
         self.e_int = np.zeros(6)
+        self._active = self.K_I > 0.0
 
     def reset(self) -> None:
         """Forget the accumulated error."""
@@ -102,9 +103,9 @@ class TaskIntegral:
         """Accumulate ``e`` over ``dt`` (s) and return ``K_I e_int`` within the limit."""
         self.e_int += e * dt
         out = self.K_I * self.e_int
-        np.clip(out, -self.limit, self.limit, out=out)
-        active = self.K_I > 0.0
-        self.e_int[active] = out[active] / self.K_I[active]  # clamp the state with the output
+        np.minimum(out, self.limit, out=out)  # np.clip costs 4x more at this size
+        np.maximum(out, -self.limit, out=out)
+        np.divide(out, self.K_I, out=self.e_int, where=self._active)  # clamp state with output
         return out
 
 

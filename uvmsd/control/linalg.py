@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import eigenpy
 import numpy as np
 
 _TWO_PI = 2.0 * math.pi
@@ -26,6 +27,35 @@ def sr_pinv(A: np.ndarray, threshold: float, damping: float) -> tuple[np.ndarray
     denom = s * s + lam2
     gain = np.divide(s, denom, out=np.zeros_like(s), where=denom > 1e-300)
     return (Vt.T * gain) @ U.T, s_min
+
+
+class TaskInverse:
+    """The damped inverse of :func:`sr_pinv` split across the two time scales: the damping
+    ``lambda^2`` (one singular-value decomposition) is chosen at the slow rate by
+    :meth:`update`, and the fast tick applies it with one Cholesky solve,
+    ``A# = A^T (A A^T + lambda^2 I)^-1`` (:meth:`apply`). The singular values of the task
+    Jacobian change with the arm's posture, slowly against 50 Hz."""
+
+    def __init__(self, threshold: float, damping: float, floor: float = 1e-12):
+        self.threshold = threshold
+        self.damping = damping
+        self.floor = floor  # keeps A A^T + lambda^2 I positive definite at a singularity
+        self.lam2 = damping * damping
+        self.s_min = 0.0
+
+    def update(self, A: np.ndarray) -> float:
+        """Choose ``lambda^2`` from the smallest singular value of ``A`` (returned)."""
+        s = np.linalg.svd(A, compute_uv=False)
+        self.s_min = float(s[-1])
+        ratio = min(self.s_min / self.threshold, 1.0)
+        self.lam2 = max(self.damping * self.damping * (1.0 - ratio * ratio), self.floor)
+        return self.s_min
+
+    def apply(self, A: np.ndarray) -> np.ndarray:
+        """``A^T (A A^T + lambda^2 I)^-1`` with the last :meth:`update`'s damping (real-time)."""
+        G = A @ A.T
+        G.flat[:: G.shape[0] + 1] += self.lam2
+        return eigenpy.LLT(G).solve(A).T
 
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:

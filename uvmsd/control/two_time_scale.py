@@ -35,7 +35,7 @@ from .laws import (
     tool_acceleration_ref,
     vehicle_damping_reference,
 )
-from .linalg import sr_pinv
+from .linalg import TaskInverse
 from .settings import ControlSettings
 from .types import ControlOutput, StateEstimate, ToolReference
 
@@ -47,7 +47,7 @@ class TwoTimeScaleController(Controller):
     After each slow tick ``coupling`` holds Eq. 57's check on ``damp_dofs`` and
     ``controllable`` its outcome with the numeric margin; when it fails ``u_slow`` still uses
     the damped inverse (least-squares damping of what the arm can reach).
-    ``task_sigma_min`` is the last fast tick's smallest singular value of the task Jacobian.
+    ``task_sigma_min`` is the last slow tick's smallest singular value of the task Jacobian.
     Call ``update_slow`` before the first ``update_fast`` (it computes the held terms).
     """
 
@@ -61,7 +61,7 @@ class TwoTimeScaleController(Controller):
         self.dofs = settings.damp_indices(model.n)
         self.coupling: CouplingMargin | None = None
         self.controllable = False
-        self.task_sigma_min = 0.0
+        self._inverse = TaskInverse(settings.singular_threshold, settings.damping)
         self._M11_inv_tau_v: np.ndarray | None = None
         self._u_prev = np.zeros(model.n)
 
@@ -74,6 +74,7 @@ class TwoTimeScaleController(Controller):
     def _slow(self, t: float, estimate: StateEstimate, data: ModelData) -> None:
         """Hold ``M11^-1 tau_v`` and compute ``u_slow`` (Eqs. 57, 64-65), norm-limited."""
         s = self.settings
+        self._inverse.update(self._task_jacobian(data))
         self._M11_inv_tau_v = None if self.tau_v is None else np.linalg.solve(data.M11, self.tau_v)
         self.coupling, self.controllable = controllability(data, self.dofs, s.coupling_min_sigma)
         if not self.active_damping:
@@ -88,6 +89,18 @@ class TwoTimeScaleController(Controller):
             self.u_slow_saturation_count += 1
         self.u_slow[:] = u_slow
 
+    @property
+    def task_sigma_min(self) -> float:
+        """Smallest singular value of the task Jacobian at the last slow tick."""
+        return self._inverse.s_min
+
+    def _task_jacobian(self, data: ModelData) -> np.ndarray:
+        """The rows of the task: the generalized Jacobian ``J*`` (free-floating law, Eq. 61
+        with Eq. 51) or the arm columns of ``J_e`` (the paper's literal Eq. 61)."""
+        if self.settings.u_fast_law == "free_floating":
+            return generalized_jacobian(data)[: self.task_rows]
+        return data.J_e[: self.task_rows, 6:]
+
     def _fast(
         self, t: float, estimate: StateEstimate, reference: ToolReference, data: ModelData
     ) -> ControlOutput:
@@ -98,18 +111,16 @@ class TwoTimeScaleController(Controller):
             reference.p, reference.R, reference.v, reference.w, reference.a, reference.alpha,
             data.p_e, data.R_e, J @ mu, self.K_P, self.K_D, self.integral, self.dt,
         )
+        J_task = self._task_jacobian(data)
         if s.u_fast_law == "free_floating":
-            J_task = generalized_jacobian(data)
             bias = free_floating_bias(data, self._M11_inv_tau_v)
         else:
             nu_dot = estimate.nu_dot
             if nu_dot is None:
                 nu_dot = nu_dot_eq51(data, self._u_prev, self._M11_inv_tau_v)
-            J_task = J[:, 6:]
             bias = data.Jdot_mu_e + J[:, :6] @ nu_dot
         k = self.task_rows
-        J_task = J_task[:k]
-        J_pinv, self.task_sigma_min = sr_pinv(J_task, s.singular_threshold, s.damping)
+        J_pinv = self._inverse.apply(J_task)
         u_null = self._posture(estimate)
         u_fast = J_pinv @ (a_ref[:k] - bias[:k] - J_task @ u_null) + u_null
         u_slow = self.u_slow
