@@ -9,7 +9,9 @@ import pytest
 
 from uvmsd.cli import DEFAULT_CONFIG, _parser, main
 
-COMMANDS = ["check-config", "model", "sim", "bench"]
+COMMANDS = [
+    "bench", "canhub", "check-config", "model", "report", "run", "sim", "sim-server", "telemetry"
+]
 
 
 def test_help(capsys):

@@ -3,7 +3,8 @@
 Simulated time advances with the control ticks (faster than real time): each fast tick reads the
 backend (which integrates the plant up to the tick's time), estimates the vehicle state from the
 simulated MAVLink-rate sensing, evaluates the model once at the estimate, runs the slow task
-every k-th tick and the fast task every tick, and writes the torques. The metrics compare the
+every k-th tick and the fast task every tick, and writes the torques (one
+:class:`~uvmsd.daemon.step.ControlStep`, the tick the daemon runs too). The metrics compare the
 plant's TRUE tool pose with the reference, sampled every ``metrics_every`` ticks.
 """
 
@@ -22,10 +23,9 @@ from sim.backend import SimBackend, SimOptions, passive_equilibrium
 from sim.disturbance import RandomSpec, WaveSpec
 
 from .backend import Command
-from .control import make_controller
-from .control.estimator import VehicleEstimator
 from .control.linalg import so3_log
 from .control.types import ToolReference
+from .daemon.step import ControlStep
 from .model import ModelData, build_model, configuration, evaluate
 from .scenario import Scenario, trajectory
 
@@ -48,17 +48,20 @@ class Trace:
         return {k: np.asarray(v) for k, v in dataclasses.asdict(self).items()}
 
 
-def _settings(cfg: Any, scenario: Scenario, controller: str | None):
-    settings = cfg.control
+def scenario_settings(cfg: Any, scenario: Scenario, controller: str | None = None) -> Any:
+    """The config's controller settings with the scenario's vehicle gains and ``controller``."""
     changes: dict[str, Any] = {}
     if controller is not None:
         changes["controller"] = controller
     if scenario.vehicle_gain is not None:
         changes["K_v"] = tuple(float(k) for k in scenario.vehicle_gain)
-    return dataclasses.replace(settings, **changes) if changes else settings
+    if scenario.vehicle_damping is not None:
+        changes["K_vd"] = tuple(float(k) for k in scenario.vehicle_damping)
+    return dataclasses.replace(cfg.control, **changes) if changes else cfg.control
 
 
-def _sim_options(scenario: Scenario, plant_rate_hz: float) -> SimOptions:
+def sim_options(scenario: Scenario, plant_rate_hz: float) -> SimOptions:
+    """The simulator options of ``scenario`` (seed, wave, random disturbance)."""
     d = scenario.disturbance
     wave = None
     if d.wave_amplitude > 0:
@@ -69,6 +72,15 @@ def _sim_options(scenario: Scenario, plant_rate_hz: float) -> SimOptions:
     if np.any(d.random_force):
         random = RandomSpec(rms_force_n=tuple(float(x) for x in d.random_force))
     return SimOptions(plant_rate_hz=plant_rate_hz, seed=scenario.seed, wave=wave, random=random)
+
+
+def scenario_plant(cfg: Any, scenario: Scenario) -> Any:
+    """The config's plant with the scenario's ocean current (when it sets one)."""
+    plant = cfg.plant
+    if scenario.current is not None:
+        env = dataclasses.replace(plant.environment, current=scenario.current)
+        plant = dataclasses.replace(plant, environment=env)
+    return plant
 
 
 def run(
@@ -83,21 +95,16 @@ def run(
 ) -> tuple[dict[str, Any], Trace]:
     """Run ``scenario`` with ``controller`` (default: the config's) and return the summary
     (the `uvmsd sim --json` object) and the trace."""
-    plant = cfg.plant
-    if scenario.current is not None:
-        env = dataclasses.replace(plant.environment, current=scenario.current)
-        plant = dataclasses.replace(plant, environment=env)
-    model = build_model(plant)
-    settings = _settings(cfg, scenario, controller)
+    model = build_model(scenario_plant(cfg, scenario))
+    settings = scenario_settings(cfg, scenario, controller)
     if settings_changes:
         settings = dataclasses.replace(settings, **settings_changes)
     q0 = np.zeros(model.n) if not scenario.initial.q else np.array(scenario.initial.q, float)
     eta0 = np.array(scenario.initial.eta, float)
     if scenario.initial.equilibrium:
         eta0 = passive_equilibrium(model, q0, eta0)
-    backend = SimBackend(model, _sim_options(scenario, plant_rate_hz), eta0, q0)
-    law = make_controller(settings.controller, model, settings)
-    estimator = VehicleEstimator.from_settings(settings)
+    backend = SimBackend(model, sim_options(scenario, plant_rate_hz), eta0, q0)
+    step = ControlStep(model, settings)
 
     data = ModelData(model)
     evaluate(model, data, configuration(eta0, q0), np.zeros(model.nv))
@@ -108,11 +115,7 @@ def run(
     slow_every = cfg.loop.slow_every
     total = scenario.duration if duration is None else duration
     ticks = int(round(total / dt))
-    qpin = np.zeros(model.nq)
-    mu = np.zeros(model.nv)
     trace = Trace()
-    q_ddot: np.ndarray | None = None
-    tau_v: np.ndarray | None = None
     max_tau = 0.0
     wall0 = time.perf_counter()
     next_progress = wall0 + 1.0
@@ -120,22 +123,9 @@ def run(
         for i in range(ticks):
             t = i * dt
             meas = backend.read(t, dt)
-            joints = meas.joints
-            est = estimator.update(
-                t, meas.vehicle, joints.q, joints.qdot, 0.0, data if i else None, q_ddot, tau_v
-            )
-            configuration(est.eta, est.q, out=qpin)
-            mu[:6] = est.nu
-            mu[6:] = est.qdot
-            evaluate(model, data, qpin, mu)
-            if i == 0:
-                law.reset(est, ref)
-            if i % slow_every == 0:
-                law.update_slow(t, est, data)
             path.sample(t, ref)
-            out = law.update_fast(t, est, ref, data)
+            out = step(t, meas, ref, slow=i % slow_every == 0)
             backend.write(t, dt, Command(out.tau_m, out.tau_v))
-            q_ddot, tau_v = out.u, out.tau_v
             max_tau = max(max_tau, float(np.max(np.abs(out.tau_m))))
             if i % metrics_every == 0:
                 _sample(trace, backend, t + dt, path, eta0, out.tau_m)
@@ -143,7 +133,7 @@ def run(
                 progress(t, total)
                 next_progress += 1.0
     wall = time.perf_counter() - wall0
-    summary = _summary(trace, law, ticks, total, wall, max_tau)
+    summary = _summary(trace, step.law, ticks, total, wall, max_tau)
     summary.update(
         scenario=scenario.name, controller=settings.controller, fast_rate_hz=1.0 / dt,
         plant_rate_hz=plant_rate_hz, vehicle_prediction=settings.vehicle_prediction,

@@ -76,6 +76,9 @@ class Scenario(Section):
     vehicle_gain: np.ndarray | None = param(
         None, shape=(6,), ge=0, doc="K_v of Eq. 48 (station keeping); default: the config's"
     )
+    vehicle_damping: np.ndarray | None = param(
+        None, shape=(6,), ge=0, doc="K_vd added to Eq. 48 (station keeping); default: config's"
+    )
     initial: Initial = param(factory=Initial)
     reference: Reference = param(factory=Reference)
     disturbance: Disturbance = param(factory=Disturbance)

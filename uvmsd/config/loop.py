@@ -1,10 +1,79 @@
-"""The `loop` section of the config."""
+"""The `loop` section of the config: the cyclic executive, real-time set-up, watchdogs, safety.
+
+Consumed by the daemon (:mod:`uvmsd.daemon`); `uvmsd sim` (lock-step) uses only the rates.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Iterator
+from typing import Literal
 
 from uvmsd.config.engine import Issue, Section, param, section
+
+
+@section
+class RealtimeConfig(Section):
+    """Real-time set-up of the control thread; every step is optional and, when the OS refuses
+    it, reported (not fatal)."""
+
+    priority: int = param(
+        80, ge=0, le=99, doc="SCHED_FIFO priority of the control thread only (0 = normal policy)"
+    )
+    lock_memory: bool = param(True, doc="mlockall(MCL_CURRENT | MCL_FUTURE) after start-up")
+    cpus: tuple[int, ...] = param((), doc="CPU affinity of the control thread (empty = any)")
+    gc_freeze: bool = param(
+        True, doc="gc.freeze() after start-up and the cyclic GC off while the loop runs"
+    )
+    spin_us: float = param(
+        300.0, ge=0, le=5000, unit="us",
+        doc="sleep until this long before each deadline, then spin (0 = sleep only)",
+    )
+    timer_slack_ns: int = param(
+        1, ge=0, doc="prctl(PR_SET_TIMERSLACK) of the control thread (0 = leave the default)"
+    )
+    switch_interval_us: float = param(
+        0.0, ge=0, le=100000, unit="us",
+        doc="sys.setswitchinterval for the process (0 = leave Python's 5 ms default)",
+    )
+
+
+@section
+class WatchdogConfig(Section):
+    """Input watchdogs (ages against the backend clock)."""
+
+    joint_timeout_ticks: int = param(
+        5, ge=1, doc="a joint state older than this many fast ticks -> FAULT"
+    )
+    vehicle_timeout_s: float = param(
+        1.0, gt=0, unit="s",
+        doc="attitude or position older than this -> DEGRADED (u_slow off, vehicle static) "
+        "until fresh again (ArduSub position can come at only ~3 Hz)",
+    )
+    inputs_timeout_s: float = param(
+        10.0, gt=0, unit="s", doc="WAIT_INPUTS longer than this -> FAULT"
+    )
+
+
+@section
+class StopConfig(Section):
+    """SIGTERM/SIGINT or a stop command: hold the reference, ramp to the safe action, exit."""
+
+    hold_s: float = param(0.2, ge=0, unit="s", doc="hold the tool where it is (reference frozen)")
+    ramp_s: float = param(0.2, ge=0, unit="s", doc="then blend the torque to the safe action")
+
+    def validate(self) -> Iterator[Issue]:
+        if self.hold_s + self.ramp_s > 0.5:
+            yield Issue(("ramp_s",), "hold_s + ramp_s <= 0.5 s",
+                        f"{self.hold_s + self.ramp_s:g} s")
+
+
+@section
+class MotionLimits(Section):
+    """Limits of the minimum-jerk moves to a target tool pose (`Move.limited`)."""
+
+    max_speed: float = param(0.1, gt=0, unit="m/s", doc="peak tool speed")
+    max_acceleration: float = param(0.25, gt=0, unit="m/s^2", doc="peak tool acceleration")
+    max_angular_speed: float = param(0.5, gt=0, unit="rad/s", doc="peak tool angular speed")
 
 
 @section
@@ -13,6 +82,24 @@ class LoopConfig(Section):
 
     fast_rate_hz: float = param(500.0, ge=1, le=1000, unit="Hz")
     slow_rate_hz: float = param(50.0, gt=0, unit="Hz")
+    realtime: RealtimeConfig = param(factory=RealtimeConfig)
+    watchdog: WatchdogConfig = param(factory=WatchdogConfig)
+    safe_action: Literal["damping", "zero"] = param(
+        "damping", doc="on FAULT and at exit: joint damping only (tau = -K qdot, clipped) or zero "
+        "torque"
+    )
+    safe_damping: float = param(2.0, ge=0, unit="N m s/rad", doc="K of the damping safe action")
+    stop: StopConfig = param(factory=StopConfig)
+    motion: MotionLimits = param(factory=MotionLimits)
+    mission: str = param(
+        "", doc="a mission of config/missions (name or file) to track after start-up ('' = hold)"
+    )
+    stats_window_s: float = param(
+        10.0, gt=0, le=600, unit="s", doc="window of the timing percentiles in the status"
+    )
+    status_rate_hz: float = param(
+        4.0, gt=0, le=50, unit="Hz", doc="supervisor rate: status line, sd_notify, commands"
+    )
 
     @property
     def slow_every(self) -> int:

@@ -245,6 +245,22 @@ class MavlinkConfig(Section):
     target_component: int = param(1, ge=0, le=255, doc="the autopilot's component id")
     source_system: int = param(1, ge=1, le=255, doc="our system id (the vehicle's)")
     source_component: int = param(191, ge=1, le=255, doc="191 = MAV_COMP_ID_ONBOARD_COMPUTER")
+    # optional (drivers.mavlink): requested rates (MAV_CMD_SET_MESSAGE_INTERVAL; 0 = leave
+    # the autopilot's own rate), timeouts, depth source and MANUAL_CONTROL scaling
+    attitude_rate_hz: float = param(50.0, ge=0, le=1000, unit="Hz", doc="ATTITUDE")
+    position_rate_hz: float = param(10.0, ge=0, le=1000, unit="Hz", doc="LOCAL_POSITION_NED")
+    attitude_quaternion_rate_hz: float = param(0.0, ge=0, le=1000, unit="Hz")
+    odometry_rate_hz: float = param(0.0, ge=0, le=1000, unit="Hz", doc="ODOMETRY")
+    link_timeout_s: float = param(3.0, gt=0, unit="s", doc="no HEARTBEAT for this = link lost")
+    depth_message: Literal["SCALED_PRESSURE", "SCALED_PRESSURE2", "SCALED_PRESSURE3", "none"] = (
+        param("SCALED_PRESSURE2", doc="the water-pressure sensor (BlueROV2 Bar30: 2)")
+    )
+    surface_pressure: float = param(101325.0, gt=0, unit="Pa", doc="absolute, for the depth")
+    manual_control_rate_hz: float = param(25.0, gt=0, le=200, unit="Hz")
+    max_wrench: np.ndarray = array(
+        6, default=(300.0, 300.0, 600.0, 105.0, 105.0, 120.0), gt=0,
+        doc="body wrench of a full MANUAL_CONTROL axis [X Y Z K M N], N and N m (ODIN default)",
+    )
 
 
 @section
@@ -279,6 +295,9 @@ class CanConfig(Section):
     buses: tuple[CanBus, ...] = param(())
     reply_id: int = param(0, ge=0, le=0x7FF, doc="arbitration id the nodes reply on")
     joints: tuple[CanJoint, ...] = param(())
+    # optional (drivers.can)
+    reply_timeout_s: float = param(0.05, gt=0, unit="s", doc="a joint silent this long: timed out")
+    startup_timeout_s: float = param(1.0, ge=0, unit="s", doc="wait for replies at activation")
 
     def validate(self) -> Iterator[Issue]:
         names = [bus.name for bus in self.buses]

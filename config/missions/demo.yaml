@@ -1,0 +1,16 @@
+# demo: what `make run` shows on the simulated ODIN in real time. The tool traces a 10 cm square
+# in the vertical north-down plane ahead of the vehicle (minimum-jerk moves within loop.motion),
+# pausing at each corner, then returns and holds; the passive vehicle recoils as the arm moves.
+purpose: a 10 cm square in the vertical plane with pauses, repeated until stopped
+initial:
+  q: [1.17, 1.27, -1.37, 1.45, 1.51, 0.84]   # rad: simulated plant only (mid-workspace)
+repeat: 0                                  # until stopped
+steps:
+  - {kind: hold, duration: 1.0}              # s
+  - {kind: move, offset: [0.1, 0.0, 0.0]}    # m, NED, relative to the tool pose at the start
+  - {kind: hold, duration: 0.5}
+  - {kind: move, offset: [0.1, 0.0, -0.1]}
+  - {kind: hold, duration: 0.5}
+  - {kind: move, offset: [0.0, 0.0, -0.1]}
+  - {kind: hold, duration: 0.5}
+  - {kind: move, offset: [0.0, 0.0, 0.0]}

@@ -1,0 +1,514 @@
+"""CAN joints in MIT mode (DESIGN.md §7): the codec, the bus load, the DBC and the joint driver.
+
+Frames (11-bit ids, big-endian bit packing, every field mapped linearly over its configured
+``[min, max]``: ``x = min + raw (max - min) / (2^bits - 1)``):
+
+- command, id = node id, 8 bytes: position 16 bit, velocity 12, kp 12, kd 12, torque 12;
+- reply, id = ``reply_id``, 6 bytes: node id 8, position 16, velocity 12, torque 12;
+- special 8-byte commands ``FF FF FF FF FF FF FF FC/FD/FE``: enter motor mode, exit, set zero.
+
+The reported position is the DH joint variable ``q_i`` (rad); positive torque drives ``q_i``
+positive. Torque control is ``kp = kd = 0`` with the torque feed-forward.
+
+:class:`CanJoints` owns the buses of ``backend.can``: it sends one command per joint per fast
+tick from the control thread (:meth:`CanJoints.send_torques`, real-time) and takes replies on a
+``can.Notifier`` thread into latest-value arrays that :meth:`CanJoints.copy_state` copies.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import socket
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import can
+import numpy as np
+
+from uvmsd.errors import ConfigError, DriverError
+
+log = logging.getLogger(__name__)
+
+ENTER_MOTOR_MODE = bytes([0xFF] * 7 + [0xFC])
+EXIT_MOTOR_MODE = bytes([0xFF] * 7 + [0xFD])
+SET_ZERO = bytes([0xFF] * 7 + [0xFE])
+SPECIAL_FRAMES = (ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, SET_ZERO)
+
+COMMAND_BITS = {"position": 16, "velocity": 12, "kp": 12, "kd": 12, "torque": 12}
+REPLY_BITS = {"position": 16, "velocity": 12, "torque": 12}
+COMMAND_DLC = 8
+REPLY_DLC = 6
+
+LOAD_WARN = 0.70  # fraction of the bitrate (worst-case stuffing) above which we warn
+LOAD_REFUSE = 0.90  # ... and above which a configuration is refused
+
+# socketcan error-frame classes (linux/can/error.h), carried in the arbitration id
+_CAN_ERR_BUSOFF = 0x40
+_CAN_ERR_CRTL = 0x04
+
+
+# ---------------------------------------------------------------------------------- codec
+
+
+@dataclass(frozen=True)
+class JointRanges:
+    """MIT-mode ranges of one joint: ``(min, max)`` of position (rad), velocity (rad/s),
+    torque (N m), kp (N m/rad), kd (N m s/rad)."""
+
+    position: tuple[float, float] = (-12.5, 12.5)
+    velocity: tuple[float, float] = (-10.0, 10.0)
+    torque: tuple[float, float] = (-30.0, 30.0)
+    kp: tuple[float, float] = (0.0, 500.0)
+    kd: tuple[float, float] = (0.0, 5.0)
+
+    @classmethod
+    def from_config(cls, joint: Any) -> JointRanges:
+        """From a :class:`uvmsd.config.CanJoint`."""
+
+        def pair(a: Any) -> tuple[float, float]:
+            return float(a[0]), float(a[1])
+
+        return cls(
+            pair(joint.position), pair(joint.velocity), pair(joint.torque),
+            pair(joint.kp), pair(joint.kd),
+        )
+
+
+def float_to_uint(x: float, lo: float, hi: float, bits: int) -> int:
+    """``round((x - lo) (2^bits - 1) / (hi - lo))``, clipped to ``[0, 2^bits - 1]``; NaN -> the
+    raw value nearest 0 in physical units (so a NaN command never becomes an extreme one)."""
+    top = (1 << bits) - 1
+    if not math.isfinite(x):
+        x = 0.0 if math.isnan(x) else x
+    raw = round((min(max(x, lo), hi) - lo) * top / (hi - lo))
+    return min(max(raw, 0), top)
+
+
+def uint_to_float(raw: int, lo: float, hi: float, bits: int) -> float:
+    """``lo + raw (hi - lo) / (2^bits - 1)`` (DESIGN.md §7)."""
+    return lo + raw * (hi - lo) / ((1 << bits) - 1)
+
+
+def encode_command(
+    r: JointRanges, position: float, velocity: float, kp: float, kd: float, torque: float
+) -> bytes:
+    """The 8-byte MIT command (rad, rad/s, N m/rad, N m s/rad, N m), values clipped to the
+    ranges. Never equal to a special frame (the torque LSB is lowered in that corner)."""
+    p = float_to_uint(position, *r.position, 16)
+    v = float_to_uint(velocity, *r.velocity, 12)
+    kp_raw = float_to_uint(kp, *r.kp, 12)
+    kd_raw = float_to_uint(kd, *r.kd, 12)
+    t = float_to_uint(torque, *r.torque, 12)
+    data = bytes((
+        p >> 8, p & 0xFF,
+        v >> 4, ((v & 0xF) << 4) | (kp_raw >> 8), kp_raw & 0xFF,
+        kd_raw >> 4, ((kd_raw & 0xF) << 4) | (t >> 8), t & 0xFF,
+    ))
+    if data in SPECIAL_FRAMES:
+        data = data[:7] + b"\xfb"
+    return data
+
+
+def decode_command(r: JointRanges, data: bytes) -> tuple[float, float, float, float, float]:
+    """``(position, velocity, kp, kd, torque)`` of an 8-byte command (caller checks length)."""
+    p = (data[0] << 8) | data[1]
+    v = (data[2] << 4) | (data[3] >> 4)
+    kp_raw = ((data[3] & 0xF) << 8) | data[4]
+    kd_raw = (data[5] << 4) | (data[6] >> 4)
+    t = ((data[6] & 0xF) << 8) | data[7]
+    return (
+        uint_to_float(p, *r.position, 16),
+        uint_to_float(v, *r.velocity, 12),
+        uint_to_float(kp_raw, *r.kp, 12),
+        uint_to_float(kd_raw, *r.kd, 12),
+        uint_to_float(t, *r.torque, 12),
+    )
+
+
+def encode_reply(
+    r: JointRanges, node_id: int, position: float, velocity: float, torque: float
+) -> bytes:
+    """The 6-byte reply of node ``node_id``: position (rad), velocity (rad/s), torque (N m)."""
+    p = float_to_uint(position, *r.position, 16)
+    v = float_to_uint(velocity, *r.velocity, 12)
+    t = float_to_uint(torque, *r.torque, 12)
+    return bytes((node_id & 0xFF, p >> 8, p & 0xFF, v >> 4, ((v & 0xF) << 4) | (t >> 8), t & 0xFF))
+
+
+def decode_reply(r: JointRanges, data: bytes) -> tuple[float, float, float]:
+    """``(position, velocity, torque)`` of a reply (caller checks length and node id)."""
+    p = (data[1] << 8) | data[2]
+    v = (data[3] << 4) | (data[4] >> 4)
+    t = ((data[4] & 0xF) << 8) | data[5]
+    return (
+        uint_to_float(p, *r.position, 16),
+        uint_to_float(v, *r.velocity, 12),
+        uint_to_float(t, *r.torque, 12),
+    )
+
+
+# ---------------------------------------------------------------------------------- bus load
+
+
+def frame_bits(dlc: int, worst_case: bool = False) -> int:
+    """Bits of a classic CAN frame with an 11-bit id and ``dlc`` data bytes, with the 3-bit
+    interframe space: ``47 + 8 dlc``, plus worst-case bit stuffing ``(34 + 8 dlc - 1) // 4``.
+    (8 bytes: 111 / 135 bits; 6 bytes: 95 / 115.)"""
+    bits = 47 + 8 * dlc
+    return bits + (34 + 8 * dlc - 1) // 4 if worst_case else bits
+
+
+@dataclass(frozen=True)
+class BusLoad:
+    """Computed load of one bus: joints, frames/s, and the fraction of the bitrate used without
+    (``nominal``) and with worst-case bit stuffing (``worst``)."""
+
+    bus: str
+    joints: int
+    frames_per_s: float
+    bitrate: int
+    nominal: float
+    worst: float
+
+
+def bus_loads(can_cfg: Any, rate_hz: float) -> list[BusLoad]:
+    """The load of every bus of ``backend.can`` at one command + one reply per joint per tick
+    of ``rate_hz`` (the fast loop rate, Hz)."""
+    per_joint = (frame_bits(COMMAND_DLC), frame_bits(REPLY_DLC))
+    per_joint_worst = (frame_bits(COMMAND_DLC, True), frame_bits(REPLY_DLC, True))
+    out = []
+    for bus in can_cfg.buses:
+        n = sum(1 for j in can_cfg.joints if j.bus == bus.name)
+        out.append(BusLoad(
+            bus.name, n, 2.0 * n * rate_hz, int(bus.bitrate),
+            n * rate_hz * sum(per_joint) / bus.bitrate,
+            n * rate_hz * sum(per_joint_worst) / bus.bitrate,
+        ))
+    return out
+
+
+def check_bus_load(can_cfg: Any, rate_hz: float) -> list[BusLoad]:
+    """Warn (logging) when a bus's worst-case load exceeds 70 %, raise ConfigError above 90 %
+    (not real-time). Returns the loads."""
+    loads = bus_loads(can_cfg, rate_hz)
+    problems = []
+    for b in loads:
+        what = (
+            f"backend.can bus {b.bus!r}: {b.joints} joints at {rate_hz:g} Hz load "
+            f"{b.bitrate / 1e6:g} Mbit/s to {100 * b.nominal:.0f} % "
+            f"({100 * b.worst:.0f} % with worst-case stuffing)"
+        )
+        if b.worst > LOAD_REFUSE:
+            problems.append(f"{what}: expected at most {100 * LOAD_REFUSE:.0f} %")
+        elif b.worst > LOAD_WARN:
+            log.warning("%s: above %.0f %%", what, 100 * LOAD_WARN)
+    if problems:
+        raise ConfigError(problems)
+    return loads
+
+
+# ---------------------------------------------------------------------------------- DBC
+
+
+def _dbc_signal(name: str, start: int, bits: int, lo: float, hi: float, unit: str,
+                mux: str = "") -> str:
+    scale = (hi - lo) / ((1 << bits) - 1)
+    m = f" {mux}" if mux else ""
+    return (f' SG_ {name}{m} : {start}|{bits}@0+ ({scale:.17g},{lo:.17g}) '
+            f'[{lo:.17g}|{hi:.17g}] "{unit}" Vector__XXX')
+
+
+def dbc_text(can_cfg: Any) -> str:
+    """A DBC describing the MIT-mode frames of ``backend.can`` (per-joint scales): one command
+    message per joint, and the reply message multiplexed by its byte 0 (the node id)."""
+    lines = ['VERSION ""', "", "NS_ :", "", "BS_:", "", "BU_: uvmsd joints", ""]
+    units = {"position": "rad", "velocity": "rad/s", "kp": "Nm/rad", "kd": "Nms/rad",
+             "torque": "Nm"}
+    starts = {"position": 7, "velocity": 23, "kp": 27, "kd": 47, "torque": 51}
+    for i, j in enumerate(can_cfg.joints):
+        lines.append(f"BO_ {j.node_id} MIT_CMD_{i + 1}: 8 uvmsd")
+        for field, bits in COMMAND_BITS.items():
+            lo, hi = (float(x) for x in getattr(j, field))
+            lines.append(_dbc_signal(f"{field}_{i + 1}", starts[field], bits, lo, hi,
+                                     units[field]))
+        lines.append("")
+    lines.append(f"BO_ {can_cfg.reply_id} MIT_REPLY: 6 joints")
+    lines.append(' SG_ node_id M : 7|8@0+ (1,0) [0|255] "" Vector__XXX')
+    reply_starts = {"position": 15, "velocity": 31, "torque": 35}
+    for i, j in enumerate(can_cfg.joints):
+        for field, bits in REPLY_BITS.items():
+            lo, hi = (float(x) for x in getattr(j, field))
+            lines.append(_dbc_signal(f"{field}_{i + 1}_reply", reply_starts[field], bits, lo,
+                                     hi, units[field], f"m{j.node_id}"))
+    lines += ["", 'CM_ "MIT-mode joints of uvmsd (DESIGN.md section 7). Special commands on a '
+              'node id: FFFFFFFFFFFFFFFC enter motor mode, FD exit, FE set zero.";', ""]
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------- buses
+
+
+class _QuietSocketcand(logging.Filter):
+    """python-can's socketcand client logs a warning whenever a TCP read ends inside a frame
+    (normal at thousands of frames/s): keep those out of the daemon's log."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "incomplete message" not in record.getMessage()
+
+
+_SOCKETCAND_LOG = logging.getLogger("can.interfaces.socketcand.socketcand")
+_SOCKETCAND_LOG.addFilter(_QuietSocketcand())
+
+
+def open_bus(bus_cfg: Any, connect_timeout_s: float = 2.0) -> can.BusABC:
+    """A python-can bus for one ``backend.can.buses`` entry (not real-time). A socketcand
+    server that does not accept a TCP connection within ``connect_timeout_s`` raises
+    DriverError (python-can itself would retry for 10 s)."""
+    kind = bus_cfg.interface
+    try:
+        if kind == "socketcand":
+            try:
+                socket.create_connection((bus_cfg.host, bus_cfg.port), connect_timeout_s).close()
+            except OSError as e:
+                raise DriverError(
+                    f"CAN bus {bus_cfg.name!r}: no socketcand server at "
+                    f"{bus_cfg.host}:{bus_cfg.port} ({e})"
+                ) from None
+            return can.Bus(interface="socketcand", channel=bus_cfg.channel, host=bus_cfg.host,
+                           port=bus_cfg.port, tcp_tune=True)
+        if kind == "virtual":
+            return can.Bus(interface="virtual", channel=bus_cfg.channel, receive_own_messages=False)
+        return can.Bus(interface="socketcan", channel=bus_cfg.channel)
+    except (can.CanError, OSError, ValueError) as e:
+        raise DriverError(f"CAN bus {bus_cfg.name!r} ({kind} {bus_cfg.channel}): {e}") from e
+
+
+class _ReplyListener(can.Listener):
+    """Notifier callback of one bus: decodes replies into the driver's arrays."""
+
+    def __init__(self, owner: CanJoints, bus_index: int):
+        self._owner = owner
+        self._bus = bus_index
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self._owner._on_frame(self._bus, msg, time.monotonic())
+
+    def on_error(self, exc: Exception) -> None:
+        self._owner._on_bus_error(self._bus, exc)
+
+
+class CanJoints:
+    """The MIT-mode joint nodes of ``backend.can`` (one per manipulator link, same order).
+
+    ``open()`` opens the buses and starts the Notifier; ``start()`` enters motor mode;
+    ``send_torques`` (real-time) sends one torque command per joint; ``stop()`` sends zero
+    torque and exits motor mode; ``close()`` stops everything (safe twice). ``buses`` may hand
+    in already open buses (tests) instead of opening those of the config.
+
+    Latest state per joint (``copy_state``): ``q`` (rad), ``qdot`` (rad/s), ``tau`` (N m),
+    ``stamp`` (s, ``time.monotonic()`` of the reply; ``nan`` = never). Counters in ``stats()``.
+    """
+
+    def __init__(self, can_cfg: Any, buses: Sequence[can.BusABC] | None = None,
+                 reply_timeout_s: float | None = None):
+        self.cfg = can_cfg
+        self.reply_timeout_s = (
+            float(getattr(can_cfg, "reply_timeout_s", 0.05)) if reply_timeout_s is None
+            else float(reply_timeout_s)
+        )
+        joints = can_cfg.joints
+        self.n = n = len(joints)
+        self.ranges = [JointRanges.from_config(j) for j in joints]
+        self._bus_names = [b.name for b in can_cfg.buses]
+        self._bus_of = [self._bus_names.index(j.bus) for j in joints]
+        # (bus index, node id) -> joint index, for the replies
+        self._joint_of = {(self._bus_of[i], j.node_id): i for i, j in enumerate(joints)}
+        self._reply_id = int(can_cfg.reply_id)
+        self._given = list(buses) if buses is not None else None
+        self.buses: list[can.BusABC] = []
+        self._notifiers: list[can.Notifier] = []
+        self._node_ids = frozenset(j.node_id for j in joints)
+        self._lock = threading.Lock()
+        self.q = np.zeros(n)
+        self.qdot = np.zeros(n)
+        self.tau = np.zeros(n)
+        self.stamp = np.full(n, math.nan)
+        self._sent = np.full(n, math.nan)  # monotonic time of the last command per joint
+        self._msgs = [
+            can.Message(arbitration_id=j.node_id, is_extended_id=False, data=bytes(8))
+            for j in joints
+        ]
+        self.counters = {
+            "commands": 0, "replies": 0, "send_errors": 0, "error_frames": 0, "bus_off": 0,
+            "short_frames": 0, "unknown_ids": 0, "unknown_nodes": 0, "foreign_commands": 0,
+            "unanswered": 0, "bus_failures": 0,
+        }
+        self.unanswered = np.zeros(n, dtype=np.int64)  # commands not answered before the next
+        self.bus_ok = [True] * len(self._bus_names)
+        self.active = False
+
+    # ------------------------------------------------------------------ lifecycle (not RT)
+
+    def open(self) -> None:
+        """Open the buses and start receiving."""
+        if self.buses:
+            return
+        if self._given is not None:
+            self.buses = list(self._given)
+        else:
+            opened: list[can.BusABC] = []
+            try:
+                for b in self.cfg.buses:
+                    opened.append(open_bus(b))
+            except DriverError:
+                for bus in opened:
+                    bus.shutdown()
+                raise
+            self.buses = opened
+        # one Notifier (thread) per bus: a Notifier's listeners do not learn which bus a
+        # frame came from
+        self._notifiers = [
+            can.Notifier(bus, [_ReplyListener(self, i)], timeout=0.1)
+            for i, bus in enumerate(self.buses)
+        ]
+
+    def start(self, wait_s: float = 0.0) -> list[int]:
+        """Enter motor mode on every joint and wait up to ``wait_s`` (s) for each to reply;
+        returns the indices of the joints that did not (not real-time)."""
+        t0 = time.monotonic()
+        deadline = t0 + wait_s
+        silent = list(range(self.n))
+        self.active = True
+        while True:
+            # (again) to the joints that have not answered: a node may have been booting
+            self._special(ENTER_MOTOR_MODE, silent)
+            resend = time.monotonic() + 0.05
+            while time.monotonic() < min(resend, deadline):
+                time.sleep(0.005)
+                with self._lock:
+                    silent = [i for i in range(self.n) if not self.stamp[i] >= t0]
+                if not silent:
+                    return silent
+            if time.monotonic() >= deadline:
+                return silent
+
+    def stop(self) -> None:
+        """Zero torque on every joint, then exit motor mode (the safe action; not real-time)."""
+        if not self.buses:
+            return
+        self.send_torques(np.zeros(self.n))
+        self._special(EXIT_MOTOR_MODE)
+        self.active = False
+
+    def close(self) -> None:
+        """Stop receiving and shut the buses down (safe twice)."""
+        for notifier in self._notifiers:
+            notifier.stop(timeout=1.0)
+        self._notifiers = []
+        if self._given is None:
+            for bus in self.buses:
+                try:
+                    bus.shutdown()
+                except (can.CanError, OSError) as e:
+                    log.warning("CAN shutdown: %s", e)
+        self.buses = []
+
+    def _special(self, data: bytes, joints: Sequence[int] | None = None) -> None:
+        for i in range(self.n) if joints is None else joints:
+            self._send(self._bus_of[i], can.Message(
+                arbitration_id=self.cfg.joints[i].node_id, is_extended_id=False, data=data))
+
+    # ------------------------------------------------------------------ real-time path
+
+    def send_torques(self, tau: np.ndarray) -> bool:
+        """One MIT command per joint: ``kp = kd = 0``, torque feed-forward ``tau`` (N m).
+        Real-time: never raises; False when any frame could not be sent."""
+        now = time.monotonic()
+        ok = True
+        with self._lock:
+            unanswered = self._sent > self.stamp  # NaN stamps compare False: never answered
+            unanswered |= np.isnan(self.stamp) & ~np.isnan(self._sent)
+            self.unanswered += unanswered
+            self.counters["unanswered"] += int(unanswered.sum())
+        for i in range(self.n):
+            msg = self._msgs[i]
+            msg.data = bytearray(encode_command(self.ranges[i], 0.0, 0.0, 0.0, 0.0,
+                                                float(tau[i])))
+            ok &= self._send(self._bus_of[i], msg)
+        self._sent[:] = now
+        self.counters["commands"] += self.n
+        return ok
+
+    def _send(self, bus_index: int, msg: can.Message) -> bool:
+        if not self.buses or not self.bus_ok[bus_index]:
+            self.counters["send_errors"] += 1
+            return False
+        try:
+            self.buses[bus_index].send(msg, timeout=0.0)
+            return True
+        except (can.CanError, OSError, ValueError):
+            self.counters["send_errors"] += 1
+            return False
+
+    def copy_state(self, q: np.ndarray, qdot: np.ndarray, tau: np.ndarray,
+                   stamp: np.ndarray) -> None:
+        """Copy the latest joint state into the given arrays (real-time)."""
+        with self._lock:
+            q[:] = self.q
+            qdot[:] = self.qdot
+            tau[:] = self.tau
+            stamp[:] = self.stamp
+
+    def timed_out(self, now: float | None = None) -> list[int]:
+        """Joints without a reply for ``reply_timeout_s`` (or never), at ``time.monotonic()``
+        ``now``."""
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            return [i for i in range(self.n) if not now - self.stamp[i] <= self.reply_timeout_s]
+
+    def stats(self) -> dict[str, Any]:
+        """Counters, per-joint unanswered commands and bus health (not real-time)."""
+        return {**self.counters, "unanswered_per_joint": self.unanswered.tolist(),
+                "bus_ok": dict(zip(self._bus_names, self.bus_ok, strict=True)),
+                "timed_out": self.timed_out()}
+
+    # ------------------------------------------------------------------ receive thread
+
+    def _on_frame(self, bus_index: int, msg: can.Message, now: float) -> None:
+        c = self.counters
+        if msg.is_error_frame:
+            c["error_frames"] += 1
+            if msg.arbitration_id & _CAN_ERR_BUSOFF:
+                c["bus_off"] += 1
+                log.error("CAN bus %s: bus-off", self._bus_names[bus_index])
+            return
+        if msg.arbitration_id != self._reply_id or msg.is_extended_id or msg.is_remote_frame:
+            if msg.arbitration_id in self._node_ids and not msg.is_extended_id:
+                c["foreign_commands"] += 1  # another controller commands our joints
+            else:
+                c["unknown_ids"] += 1
+            return
+        data = msg.data
+        if len(data) < REPLY_DLC:
+            c["short_frames"] += 1
+            return
+        i = self._joint_of.get((bus_index, data[0]))
+        if i is None:
+            c["unknown_nodes"] += 1
+            return
+        p, v, t = decode_reply(self.ranges[i], data)
+        with self._lock:
+            self.q[i] = p
+            self.qdot[i] = v
+            self.tau[i] = t
+            self.stamp[i] = now
+        c["replies"] += 1
+
+    def _on_bus_error(self, bus_index: int, exc: Exception) -> None:
+        self.bus_ok[bus_index] = False
+        self.counters["bus_failures"] += 1
+        log.error("CAN bus %s failed: %s", self._bus_names[bus_index], exc)

@@ -1,0 +1,346 @@
+"""CAN joints: the MIT codec, the DBC, the bus load, the joint driver on python-can buses
+(virtual, socketcand through the loopback hub, socketcan/vcan where it exists)."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import socket
+import time
+from pathlib import Path
+
+import can
+import cantools
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from drivers.can import (
+    ENTER_MOTOR_MODE,
+    EXIT_MOTOR_MODE,
+    SPECIAL_FRAMES,
+    CanJoints,
+    JointRanges,
+    bus_loads,
+    check_bus_load,
+    dbc_text,
+    decode_command,
+    decode_reply,
+    encode_command,
+    encode_reply,
+    frame_bits,
+    open_bus,
+)
+from sim.canhub import CanHub, parse_send
+from uvmsd.config import load_config
+from uvmsd.errors import ConfigError, DriverError
+
+ROOT = Path(__file__).resolve().parents[1]
+CFG = load_config(ROOT / "config" / "odin.yaml")
+FIELDS = ("position", "velocity", "kp", "kd", "torque")
+BITS = {"position": 16, "velocity": 12, "kp": 12, "kd": 12, "torque": 12}
+
+
+def _wait(cond, timeout: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.005)
+    return bool(cond())
+
+
+# ---------------------------------------------------------------------------------- codec
+
+
+@pytest.mark.parametrize("field", FIELDS)
+@pytest.mark.parametrize("end", [0, 1])
+def test_command_round_trip_at_both_range_ends(field, end):
+    r = JointRanges.from_config(CFG.backend.can.joints[0])
+    values = {f: float(np.mean(getattr(r, f))) for f in FIELDS}
+    values[field] = getattr(r, field)[end]
+    decoded = dict(zip(FIELDS, decode_command(r, encode_command(r, **values)), strict=True))
+    for f in FIELDS:
+        lo, hi = getattr(r, f)
+        step = (hi - lo) / ((1 << BITS[f]) - 1)
+        assert abs(decoded[f] - values[f]) <= step / 2 + 1e-12, f
+    assert decoded[field] == getattr(r, field)[end]  # the ends are exact
+
+
+@pytest.mark.parametrize("field", ["position", "velocity", "torque"])
+@pytest.mark.parametrize("end", [0, 1])
+def test_reply_round_trip_at_both_range_ends(field, end):
+    r = JointRanges(position=(-3.0, 4.0), velocity=(-8.0, 6.0), torque=(-20.0, 25.0))
+    values = {"position": 0.1, "velocity": -0.2, "torque": 0.3}
+    values[field] = getattr(r, field)[end]
+    data = encode_reply(r, 7, **values)
+    assert len(data) == 6 and data[0] == 7
+    decoded = dict(zip(("position", "velocity", "torque"), decode_reply(r, data), strict=True))
+    assert decoded[field] == values[field]
+    for f, v in values.items():
+        lo, hi = getattr(r, f)
+        assert abs(decoded[f] - v) <= (hi - lo) / ((1 << BITS[f]) - 1) / 2 + 1e-12
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(-50, 50), st.floats(-50, 50), st.floats(-1e3, 1e3), st.floats(-10, 10),
+       st.floats(-100, 100))
+def test_command_values_are_clipped_into_range(p, v, kp, kd, t):
+    r = JointRanges()
+    dec = decode_command(r, encode_command(r, p, v, kp, kd, t))
+    for x, f in zip(dec, FIELDS, strict=True):
+        lo, hi = getattr(r, f)
+        assert lo <= x <= hi
+
+
+def test_nan_command_is_zero_and_no_command_is_a_special_frame():
+    r = JointRanges()
+    p, v, kp, kd, t = decode_command(r, encode_command(r, math.nan, 0, 0, 0, math.nan))
+    assert abs(t) < 0.01 and abs(p) < 0.001
+    # every field at its maximum except the torque LSB would be FF..FC-FE
+    r0 = JointRanges(torque=(0.0, 4095.0))
+    for low in (0xFC, 0xFD, 0xFE):
+        data = encode_command(r0, 12.5, 10, 500, 5, float(0xF00 + low))
+        assert data not in SPECIAL_FRAMES
+
+
+def test_frame_bits_and_the_design_figures():
+    assert (frame_bits(8), frame_bits(8, True)) == (111, 135)
+    load = bus_loads(CFG.backend.can, 500.0)[0]
+    assert load.joints == 6 and load.frames_per_s == 6000
+    assert load.nominal == pytest.approx(0.618) and load.worst == pytest.approx(0.75)
+
+
+def test_bus_load_warns_above_70_and_refuses_above_90(caplog):
+    with caplog.at_level(logging.WARNING, logger="drivers.can"):
+        check_bus_load(CFG.backend.can, 500.0)  # 75 % worst case
+    assert "above 70 %" in caplog.text
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="drivers.can"):
+        check_bus_load(CFG.backend.can, 400.0)  # 60 %
+    assert not caplog.text
+    with pytest.raises(ConfigError, match="at most 90 %"):
+        check_bus_load(CFG.backend.can, 1000.0)
+
+
+# ---------------------------------------------------------------------------------- DBC
+
+
+def test_shipped_dbc_is_the_generated_one():
+    assert (ROOT / "config" / "uvms_mit.dbc").read_text() == dbc_text(CFG.backend.can)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 5), st.lists(st.integers(0, 4095), min_size=5, max_size=5),
+       st.integers(0, 65535))
+def test_cantools_decodes_the_codec_and_the_reverse(i, raws, p_raw):
+    db = cantools.database.load_file(str(ROOT / "config" / "uvms_mit.dbc"))
+    joint = CFG.backend.can.joints[i]
+    r = JointRanges.from_config(joint)
+    # physical values on the integer grid, so both encoders must agree bit for bit
+    grid = {f: lo + raw * (hi - lo) / ((1 << BITS[f]) - 1)
+            for f, raw, (lo, hi) in zip(FIELDS, [p_raw, *raws[1:]], (getattr(r, f) for f in FIELDS),
+                                        strict=True)}
+    data = encode_command(r, **grid)
+    if data in SPECIAL_FRAMES:
+        return
+    decoded = db.decode_message(joint.node_id, data)
+    for f in FIELDS:
+        assert decoded[f"{f}_{i + 1}"] == pytest.approx(grid[f], abs=1e-9)
+    msg = db.get_message_by_frame_id(joint.node_id)
+    assert msg.encode({f"{f}_{i + 1}": grid[f] for f in FIELDS}) == data
+    reply = encode_reply(r, joint.node_id, grid["position"], grid["velocity"], grid["torque"])
+    dec = db.decode_message(CFG.backend.can.reply_id, reply)
+    assert dec["node_id"] == joint.node_id
+    assert dec[f"position_{i + 1}_reply"] == pytest.approx(grid["position"], abs=1e-9)
+    assert dec[f"torque_{i + 1}_reply"] == pytest.approx(grid["torque"], abs=1e-9)
+    back = db.get_message_by_frame_id(CFG.backend.can.reply_id).encode(dec)
+    assert back == reply
+
+
+# ---------------------------------------------------------------------------------- driver
+
+
+def _virtual_cfg(channel: str):
+    can_cfg = CFG.backend.can
+    buses = (dataclasses.replace(can_cfg.buses[0], interface="virtual", channel=channel),)
+    return dataclasses.replace(can_cfg, buses=buses, reply_timeout_s=0.05)
+
+
+@pytest.fixture
+def virtual_rig(request):
+    channel = f"test-{request.node.name}-{time.monotonic_ns()}"
+    cfg = _virtual_cfg(channel)
+    joints = CanJoints(cfg)
+    joints.open()
+    node = can.Bus(interface="virtual", channel=channel)
+    yield cfg, joints, node
+    joints.close()
+    joints.close()  # safe twice
+    node.shutdown()
+
+
+def test_replies_update_state_and_everything_else_is_counted(virtual_rig):
+    cfg, joints, node = virtual_rig
+    r = JointRanges.from_config(cfg.joints[2])
+    good = encode_reply(r, 3, 0.25, -0.5, 1.5)
+    frames = [
+        can.Message(arbitration_id=0, is_extended_id=False, data=good),
+        can.Message(arbitration_id=0, is_extended_id=False, data=good[:4]),  # short
+        can.Message(arbitration_id=0x123, is_extended_id=False, data=good),  # unknown id
+        can.Message(arbitration_id=0, is_extended_id=False, data=bytes([42]) + good[1:]),
+        can.Message(arbitration_id=2, is_extended_id=False, data=bytes(8)),  # foreign command
+        can.Message(arbitration_id=0x40, is_error_frame=True, data=bytes(8)),  # bus-off
+    ]
+    for f in frames:
+        node.send(f)
+    assert _wait(lambda: joints.counters["bus_off"] == 1)
+    q, qd, tau, stamp = (np.zeros(6) for _ in range(4))
+    joints.copy_state(q, qd, tau, stamp)
+    assert abs(q[2] - 0.25) < 1e-3 and abs(qd[2] + 0.5) < 1e-2 and abs(tau[2] - 1.5) < 0.02
+    assert np.isfinite(stamp[2]) and np.isnan(stamp[[0, 1, 3, 4, 5]]).all()
+    c = joints.counters
+    assert (c["replies"], c["short_frames"], c["unknown_ids"], c["unknown_nodes"],
+            c["foreign_commands"], c["error_frames"]) == (1, 1, 1, 1, 1, 1)
+
+
+def test_motor_mode_commands_and_silence(virtual_rig):
+    cfg, joints, node = virtual_rig
+    silent = joints.start(wait_s=0.1)
+    assert silent == list(range(6))  # nobody answers
+    got = [node.recv(1.0) for _ in range(12)]  # sent twice: once, then once more after 50 ms
+    assert all(m is not None and bytes(m.data) == ENTER_MOTOR_MODE for m in got)
+    assert joints.send_torques(np.array([1.0, -2.0, 0, 0, 0, 30.0]))
+    cmds = {m.arbitration_id: m for m in (node.recv(1.0) for _ in range(6))}
+    assert sorted(cmds) == [1, 2, 3, 4, 5, 6]
+    r = JointRanges.from_config(cfg.joints[0])
+    p, v, kp, kd, t = decode_command(r, bytes(cmds[1].data))
+    assert kp == 0 and kd == 0 and abs(t - 1.0) < 0.01
+    assert decode_command(r, bytes(cmds[6].data))[4] == 30.0
+    joints.send_torques(np.zeros(6))
+    assert joints.counters["unanswered"] == 6  # the first round got no reply
+    assert joints.timed_out() == list(range(6))  # silence: stale stamps, timed out
+    joints.stop()  # zero torque, then exit motor mode
+    tail = [node.recv(1.0) for _ in range(18)]  # the zeros above, stop's zeros, the exits
+    assert all(decode_command(r, bytes(m.data))[4] == pytest.approx(0, abs=0.01)
+               for m in tail[6:12])
+    assert [bytes(m.data) for m in tail[12:]] == [EXIT_MOTOR_MODE] * 6
+
+
+def test_send_failures_are_counted_not_raised(virtual_rig):
+    _, joints, _ = virtual_rig
+    for bus in joints.buses:
+        bus.shutdown()
+    assert joints.send_torques(np.zeros(6)) is False
+    assert joints.counters["send_errors"] >= 6
+
+
+def test_unreachable_socketcand_server_is_a_driver_error():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]  # nothing listens there once closed
+    bus_cfg = dataclasses.replace(CFG.backend.can.buses[0], port=port)
+    with pytest.raises(DriverError, match="no socketcand server"):
+        open_bus(bus_cfg, connect_timeout_s=0.5)
+
+
+# ---------------------------------------------------------------------------------- hub
+
+
+def test_parse_send():
+    assert parse_send(["1", "2", "a", "ff"]) == ("001", b"\x0a\xff")
+    assert parse_send(["12345678", "0"]) == ("12345678", b"")
+    assert parse_send(["800", "0"]) is None  # 11-bit id too large
+    assert parse_send(["1", "3", "1", "2"]) is None  # LEN does not match
+    assert parse_send(["1", "9"] + ["0"] * 9) is None
+    assert parse_send(["x", "1", "0"]) is None
+
+
+def test_hub_forwards_to_every_other_client_on_its_channel():
+    with CanHub(port=0) as hub:
+        kw = dict(interface="socketcand", host="127.0.0.1", port=hub.port)
+        a, b, c = (can.Bus(channel="can0", **kw) for _ in range(3))
+        other = can.Bus(channel="can1", **kw)
+        try:
+            time.sleep(2 * hub.grace_s)
+            a.send(can.Message(arbitration_id=0x7FF, is_extended_id=False, data=b"\x01\x02"))
+            a.send(can.Message(arbitration_id=0x1ABCDEF, is_extended_id=True, data=b""))
+            for bus in (b, c):
+                m1, m2 = bus.recv(2.0), bus.recv(2.0)
+                assert (m1.arbitration_id, bytes(m1.data), m1.is_extended_id) == (
+                    0x7FF, b"\x01\x02", False)
+                assert (m2.arbitration_id, len(m2.data), m2.is_extended_id) == (
+                    0x1ABCDEF, 0, True)
+            assert a.recv(0.2) is None and other.recv(0.2) is None  # no echo, other channel
+            raw = socket.create_connection(("127.0.0.1", hub.port))
+            raw.recv(64)
+            raw.sendall(b"< open can0 >< rawmode >< send zz 1 0 >< bogus >")
+            assert _wait(lambda: hub.malformed >= 2)
+            raw.close()
+            assert hub.stats()["frames_in"] == 2
+        finally:
+            for bus in (a, b, c, other):
+                bus.shutdown()
+
+
+def test_joint_driver_through_the_hub_with_a_node_in_the_same_process():
+    with CanHub(port=0) as hub:
+        can_cfg = CFG.backend.can
+        buses = (dataclasses.replace(can_cfg.buses[0], port=hub.port),)
+        cfg = dataclasses.replace(can_cfg, buses=buses)
+        joints = CanJoints(cfg)
+        node = can.Bus(interface="socketcand", channel="can0", host="127.0.0.1", port=hub.port)
+        joints.open()
+        try:
+            time.sleep(2 * hub.grace_s)
+            r = JointRanges.from_config(cfg.joints[0])
+
+            def answer(msg: can.Message) -> None:
+                if msg.arbitration_id in range(1, 7):
+                    node.send(can.Message(arbitration_id=0, is_extended_id=False,
+                                          data=encode_reply(r, msg.arbitration_id, 0.1, 0, 0)))
+
+            notifier = can.Notifier(node, [answer], timeout=0.1)
+            try:
+                assert joints.start(wait_s=3.0) == []
+                joints.send_torques(np.ones(6))
+                assert _wait(lambda: joints.counters["replies"] >= 12)
+            finally:
+                notifier.stop()
+        finally:
+            joints.close()
+            node.shutdown()
+
+
+def _has_vcan() -> bool:
+    if not hasattr(socket, "AF_CAN"):
+        return False
+    try:
+        with socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW) as s:
+            s.bind(("vcan0",))
+        return True
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not _has_vcan(), reason="no SocketCAN vcan0 on this machine (no AF_CAN "
+                    "in the kernel or `ip link add dev vcan0 type vcan` not done)")
+def test_joint_driver_on_vcan0():
+    can_cfg = CFG.backend.can
+    buses = (dataclasses.replace(can_cfg.buses[0], interface="socketcan", channel="vcan0"),)
+    cfg = dataclasses.replace(can_cfg, buses=buses)
+    joints = CanJoints(cfg)
+    node = can.Bus(interface="socketcan", channel="vcan0")
+    joints.open()
+    try:
+        r = JointRanges.from_config(cfg.joints[0])
+        node.send(can.Message(arbitration_id=0, is_extended_id=False,
+                              data=encode_reply(r, 1, 0.5, 0, 0)))
+        assert _wait(lambda: joints.counters["replies"] == 1)
+        joints.send_torques(np.zeros(6))
+        assert node.recv(1.0).arbitration_id == 1
+    finally:
+        joints.close()
+        node.shutdown()

@@ -1,0 +1,437 @@
+"""The daemon's tick in lock-step (no clock, no thread): every mode transition, the watchdogs,
+the safe actions, the stop sequence, and torques within limits whatever the inputs."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from uvmsd.backend import JointMeasurement, Measurements, VehicleMeasurement
+from uvmsd.cli import DEFAULT_CONFIG
+from uvmsd.config import load_config
+from uvmsd.daemon import TRANSITIONS, DaemonTick, Flag, Mode, ModeMachine, make_backend
+from uvmsd.daemon.mission import load_mission, mission_names, mission_trajectory
+from uvmsd.daemon.safety import clamp_torque, safe_torque
+from uvmsd.errors import ConfigError
+from uvmsd.model import build_model
+
+T0 = 1000.0  # backend clock at the first tick (s)
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_config(DEFAULT_CONFIG)
+
+
+@pytest.fixture(scope="module")
+def model(cfg):
+    return build_model(cfg.plant)
+
+
+def _loop(cfg, **changes):
+    return dataclasses.replace(cfg.loop, **changes)
+
+
+class Rig:
+    """A DaemonTick against the simulated ODIN in lock-step; ``mutate(meas, t)`` tampers with
+    the measurements (copies) before the tick sees them."""
+
+    def __init__(self, cfg, model, plan=None, loop=None, **kw):
+        self.model = model
+        self.backend = make_backend(cfg, model, None, load_mission("demo"))
+        self.backend.activate()
+        self.tick = DaemonTick(model, cfg.control, loop or cfg.loop, plan, **kw)
+        self.dt = self.tick.dt
+        self.i, self.t = 0, T0
+        self.mutate = None
+        self.cmd = None
+
+    def run(self, n=1, until=None, limit=5000):
+        for _ in range(limit if until else n):
+            meas = self.backend.read(self.t, self.dt)
+            if self.mutate is not None:
+                meas = self.mutate(_copy(meas), self.t)
+            self.cmd = self.tick.tick(self.i, self.t, meas)
+            self.backend.write(self.t, self.dt, self.cmd)
+            self.i += 1
+            self.t += self.dt
+            if until is not None and until(self.tick):
+                return self.cmd
+        assert until is None, "condition never met"
+        return self.cmd
+
+    def to_hold(self):
+        self.run(until=lambda k: k.mode is Mode.HOLD)
+        self.run(5)
+        return self
+
+
+def _copy(m: Measurements) -> Measurements:
+    v, j = m.vehicle, m.joints
+    return Measurements(
+        m.t,
+        VehicleMeasurement(v.eta.copy(), v.nu.copy(), v.attitude_stamp, v.position_stamp),
+        JointMeasurement(j.q.copy(), j.qdot.copy(), j.tau.copy(), j.stamp.copy()),
+    )
+
+
+# ---------------------------------------------------------------- the state machine
+
+
+def test_transition_table_refuses_everything_else():
+    for a in Mode:
+        for b in Mode:
+            m = ModeMachine()
+            m.mode = a
+            assert m.go(b, 0.0, "test") is (b in TRANSITIONS[a])
+            assert m.mode is (b if b in TRANSITIONS[a] else a)
+    assert not TRANSITIONS[Mode.STOPPING]
+
+
+def test_startup_wait_inputs_hold(cfg, model):
+    rig = Rig(cfg, model)
+    rig.run(1)
+    k = rig.tick
+    assert k.mode is Mode.WAIT_INPUTS  # STARTUP -> WAIT_INPUTS on the first tick
+    assert k.flags & Flag.SAFE_ACTION  # nothing but the safe action before the inputs
+    rig.run(until=lambda k: k.mode is Mode.HOLD)
+    rig.run(1)
+    # HOLD holds the tool where it was when the inputs came
+    assert np.linalg.norm(k.ref.p - k.step.data.p_e) < 2e-3
+    assert not k.flags & Flag.SAFE_ACTION
+    assert [h[2] for h in k.modes.history] == [Mode.WAIT_INPUTS, Mode.HOLD]
+
+
+def test_wait_inputs_faults_when_no_vehicle_arrives(cfg, model):
+    loop = _loop(cfg, watchdog=dataclasses.replace(cfg.loop.watchdog, inputs_timeout_s=0.05))
+    rig = Rig(cfg, model, loop=loop)
+
+    def no_vehicle(m, t):
+        m.vehicle.attitude_stamp = m.vehicle.position_stamp = math.nan
+        return m
+
+    rig.mutate = no_vehicle
+    rig.run(until=lambda k: k.mode is not Mode.WAIT_INPUTS and k.ticks > 1, limit=200)
+    assert rig.tick.mode is Mode.FAULT
+    assert "inputs" in rig.tick.fault_reason
+    assert rig.tick.flags & Flag.SAFE_ACTION
+
+
+def test_hold_track_on_target_then_hold_when_done(cfg, model):
+    rig = Rig(cfg, model).to_hold()
+    k = rig.tick
+    target = k.ref.p + np.array([0.0, 0.0, -0.03])
+    k.command({"kind": "target", "p": target.tolist(), "R": k.ref.R.tolist(), "duration": 0.3})
+    rig.run(1)
+    assert k.mode is Mode.TRACK
+    rig.run(until=lambda k: k.mode is Mode.HOLD)
+    assert np.allclose(k.ref.p, target)  # the reference ends on the target and holds it
+    assert k.modes.reason == "trajectory done"
+    rig.run(200)
+    assert k.mode is Mode.HOLD and k.ee_error < 0.02
+
+
+def test_track_to_hold_on_hold_command_and_back_with_a_plan(cfg, model):
+    mission = load_mission("demo")
+    plan = lambda t0, p0, R0: mission_trajectory(mission, t0, p0, R0, cfg.loop.motion)  # noqa: E731
+    rig = Rig(cfg, model, plan=plan)
+    rig.run(until=lambda k: k.mode is Mode.TRACK)  # the plan starts once the inputs are ready
+    k = rig.tick
+    rig.run(700)  # past the first hold: moving
+    k.command({"kind": "mode", "mode": "hold"})
+    rig.run(1)
+    assert k.mode is Mode.HOLD
+    p = k.ref.p.copy()
+    rig.run(20)
+    assert np.allclose(k.ref.p, p)  # frozen where the reference was
+    k.command({"kind": "mode", "mode": "track"})
+    rig.run(1)
+    assert k.mode is Mode.TRACK
+
+
+def test_commands_refused_where_they_make_no_sense(cfg, model):
+    rig = Rig(cfg, model)
+    rig.run(1)
+    k = rig.tick
+    k.command({"kind": "target", "p": [0, 0, 0], "R": np.eye(3).tolist(), "duration": 1.0})
+    rig.run(1)
+    assert k.mode is Mode.WAIT_INPUTS and k.refused_commands == 1
+    rig.to_hold()
+    k.command({"kind": "mode", "mode": "track"})  # no plan to track
+    rig.run(1)
+    assert k.mode is Mode.HOLD and k.refused_commands == 2
+    assert any(kind == "command_refused" for _, kind, _ in k.events)
+
+
+# ---------------------------------------------------------------- watchdogs and faults
+
+
+def _stale_joint(j: int, ticks: int):
+    def mutate(m, t):
+        m.joints.stamp[j] = t - ticks * 0.002
+        return m
+
+    return mutate
+
+
+@pytest.mark.parametrize("start", ["HOLD", "TRACK"])
+def test_stale_joint_faults_with_damping_on_fresh_joints(cfg, model, start):
+    rig = Rig(cfg, model).to_hold()
+    k = rig.tick
+    if start == "TRACK":
+        k.command({"kind": "target", "p": (k.ref.p + 0.05).tolist(), "R": k.ref.R.tolist()})
+        rig.run(50)
+        assert k.mode is Mode.TRACK
+    n = cfg.loop.watchdog.joint_timeout_ticks
+    rig.mutate = _stale_joint(2, n)  # exactly at the limit: still fresh
+    rig.run(1)
+    assert k.mode is Mode[start]
+    rig.mutate = _stale_joint(2, n + 1)
+    cmd = rig.run(1)
+    assert k.mode is Mode.FAULT and "stale" in k.fault_reason
+    assert k.flags & Flag.JOINT_STALE and k.flags & Flag.SAFE_ACTION
+    qdot = k.meas.joints.qdot
+    expected = np.clip(-cfg.loop.safe_damping * qdot, -model.tau_max, model.tau_max)
+    expected[2] = 0.0  # a stale velocity must not become a constant push
+    assert np.allclose(cmd.tau_m, expected)
+
+
+def test_zero_torque_safe_action(cfg, model):
+    rig = Rig(cfg, model, loop=_loop(cfg, safe_action="zero")).to_hold()
+    rig.mutate = _stale_joint(0, 100)
+    cmd = rig.run(1)
+    assert rig.tick.mode is Mode.FAULT
+    assert np.all(cmd.tau_m == 0.0)
+
+
+@pytest.mark.parametrize("where", ["q", "qdot", "eta", "nu", "inf"])
+def test_non_finite_input_faults(cfg, model, where):
+    rig = Rig(cfg, model).to_hold()
+
+    def poison(m, t):
+        if where in ("q", "qdot"):
+            getattr(m.joints, where)[1] = math.nan
+        elif where == "inf":
+            m.joints.q[0] = math.inf
+        else:  # a fresh vehicle message carrying NaN
+            getattr(m.vehicle, where)[2] = math.nan
+            m.vehicle.attitude_stamp = m.vehicle.position_stamp = t
+        return m
+
+    rig.mutate = poison
+    cmd = rig.run(1)
+    k = rig.tick
+    assert k.mode is Mode.FAULT and k.flags & Flag.NON_FINITE
+    assert np.isfinite(cmd.tau_m).all() and np.all(np.abs(cmd.tau_m) <= model.tau_max)
+
+
+def test_fault_is_latched_until_a_hold_command_with_healthy_inputs(cfg, model):
+    rig = Rig(cfg, model).to_hold()
+    k = rig.tick
+    rig.mutate = _stale_joint(0, 100)
+    rig.run(1)
+    assert k.mode is Mode.FAULT
+    k.command({"kind": "mode", "mode": "hold"})  # refused: the joint is still stale
+    rig.run(1)
+    assert k.mode is Mode.FAULT
+    rig.mutate = None
+    rig.run(50)
+    assert k.mode is Mode.FAULT  # latched
+    k.command({"kind": "mode", "mode": "hold"})
+    rig.run(2)
+    assert k.mode is Mode.HOLD and k.faults == 1
+    assert np.linalg.norm(k.ref.p - k.step.data.p_e) < 5e-3  # re-captured where the tool is
+
+
+def test_stale_vehicle_degrades_and_recovers(cfg, model):
+    rig = Rig(cfg, model).to_hold()
+    k = rig.tick
+    rig.run(100)
+    timeout = cfg.loop.watchdog.vehicle_timeout_s
+
+    def stale(m, t):
+        m.vehicle.position_stamp = t - 2 * timeout
+        return m
+
+    rig.mutate = stale
+    rig.run(30)
+    assert k.mode is Mode.HOLD and k.flags & Flag.DEGRADED
+    assert np.all(k.step.law.u_slow == 0.0)  # u_slow off
+    assert np.all(k.step.estimate.nu == 0.0)  # vehicle treated as static
+    assert k.degraded_ticks == 30
+    rig.mutate = None
+    rig.run(80)  # the next position message arrives
+    assert not k.flags & Flag.DEGRADED and k.mode is Mode.HOLD
+
+
+# ---------------------------------------------------------------- stopping
+
+
+@pytest.mark.parametrize("start", ["HOLD", "TRACK"])
+def test_stop_holds_then_ramps_to_the_safe_action_within_half_a_second(cfg, model, start):
+    rig = Rig(cfg, model).to_hold()
+    k = rig.tick
+    if start == "TRACK":
+        k.command({"kind": "target", "p": (k.ref.p + 0.05).tolist(), "R": k.ref.R.tolist()})
+        rig.run(100)
+    k.request_stop("SIGTERM")
+    rig.run(1)
+    assert k.mode is Mode.STOPPING and k.mode_before_stop is Mode[start]
+    p = k.ref.p.copy()
+    taus = []
+    while not k.finished:
+        taus.append(rig.run(1).tau_m.copy())
+        assert len(taus) <= 0.5 / rig.dt + 1
+    assert np.allclose(k.ref.p, p)  # held, not tracking any more
+    assert k.stop_s <= 0.5 + rig.dt
+    assert k.flags & Flag.SAFE_ACTION
+    qdot = k.meas.joints.qdot
+    safe = np.clip(-cfg.loop.safe_damping * qdot, -model.tau_max, model.tau_max)
+    assert np.allclose(taus[-1], safe)
+    assert np.all(np.abs(np.array(taus)) <= model.tau_max + 1e-12)
+
+
+@pytest.mark.parametrize("start", ["WAIT_INPUTS", "FAULT"])
+def test_stop_without_control_is_immediate(cfg, model, start):
+    rig = Rig(cfg, model)
+    rig.run(1)
+    if start == "FAULT":
+        rig.to_hold()
+        rig.mutate = _stale_joint(0, 100)
+        rig.run(1)
+    assert rig.tick.mode is Mode[start]
+    rig.tick.command({"kind": "mode", "mode": "stop"})
+    rig.run(1)
+    assert rig.tick.mode is Mode.STOPPING and rig.tick.finished
+    assert rig.tick.flags & Flag.SAFE_ACTION
+
+
+def test_stop_after_duration_and_when_a_scenario_plan_ends(cfg, model):
+    rig = Rig(cfg, model, stop_after=0.2)
+    rig.run(until=lambda k: k.mode is Mode.STOPPING)
+    assert rig.tick.stop_reason == "duration"
+    assert abs(rig.t - T0 - 0.2) < 3 * rig.dt
+    from uvmsd.daemon.mission import move_to
+
+    plan = lambda t0, p0, R0: move_to(t0, p0, R0, p0 + 0.01, R0, cfg.loop.motion)  # noqa: E731
+    rig = Rig(cfg, model, plan=plan, exit_when_done=True)
+    rig.run(until=lambda k: k.finished)
+    assert rig.tick.stop_reason == "trajectory done"
+
+
+def test_fault_while_stopping_finishes_with_the_safe_action(cfg, model):
+    rig = Rig(cfg, model).to_hold()
+    rig.tick.request_stop("SIGINT")
+    rig.run(2)
+    rig.mutate = _stale_joint(1, 100)
+    rig.run(1)
+    assert rig.tick.mode is Mode.STOPPING and rig.tick.flags & Flag.SAFE_ACTION
+    rig.run(1)
+    assert rig.tick.finished
+
+
+# ---------------------------------------------------------------- torque limits, always
+
+_floats = st.one_of(
+    st.floats(-1e3, 1e3), st.floats(allow_nan=True, allow_infinity=True),
+    st.sampled_from([0.0, 1e300, -1e300, math.nan, math.inf]),
+)
+
+
+@pytest.fixture(scope="module")
+def fuzz_rig(cfg, model):
+    return Rig(cfg, model).to_hold()
+
+
+@settings(max_examples=150, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    q=st.lists(_floats, min_size=6, max_size=6),
+    qdot=st.lists(_floats, min_size=6, max_size=6),
+    eta=st.lists(_floats, min_size=6, max_size=6),
+    nu=st.lists(_floats, min_size=6, max_size=6),
+    joint_age=st.sampled_from([0.0, 0.004, 1.0, math.nan]),
+    vehicle_age=st.sampled_from([0.0, 0.5, 5.0, math.nan]),
+    reset=st.booleans(),
+)
+def test_commanded_torque_never_exceeds_limits(fuzz_rig, model, q, qdot, eta, nu, joint_age,
+                                               vehicle_age, reset):
+    rig, tau_max = fuzz_rig, model.tau_max
+    k = rig.tick
+    if reset:
+        k.command({"kind": "mode", "mode": "hold"})
+    t = rig.t
+    meas = Measurements(
+        t, VehicleMeasurement(np.array(eta), np.array(nu), t - vehicle_age, t - vehicle_age),
+        JointMeasurement(np.array(q), np.array(qdot), np.zeros(6), np.full(6, t - joint_age)),
+    )
+    for _ in range(2):
+        cmd = k.tick(rig.i, rig.t, meas)
+        rig.i += 1
+        rig.t += rig.dt
+        assert np.isfinite(cmd.tau_m).all()
+        assert np.all(np.abs(cmd.tau_m) <= tau_max)
+        assert cmd.tau_v is None or np.isfinite(cmd.tau_v).all()
+
+
+@given(tau=st.lists(_floats, min_size=6, max_size=6), qdot=st.lists(_floats, min_size=6,
+                                                                      max_size=6))
+def test_clamp_and_safe_torque_are_finite_and_limited(tau, qdot):
+    tau_max = np.array([5.0, 5.0, 3.0, 3.0, 1.0, 1.0])
+    out = np.zeros(6)
+    ok = clamp_torque(np.array(tau), tau_max, out)
+    assert ok is bool(np.isfinite(tau).all())
+    assert np.isfinite(out).all() and np.all(np.abs(out) <= tau_max)
+    fresh = np.array([True, False] * 3)
+    safe_torque("damping", np.array(qdot), fresh, 2.0, tau_max, out)
+    assert np.isfinite(out).all() and np.all(np.abs(out) <= tau_max) and np.all(out[~fresh] == 0)
+
+
+# ---------------------------------------------------------------- missions
+
+
+def test_shipped_missions_parse_and_run_within_limits(cfg):
+    assert {"demo", "inspect"} <= set(mission_names())
+    motion = cfg.loop.motion
+    from uvmsd.control.types import ToolReference
+
+    for name in mission_names():
+        m = load_mission(name)
+        assert m.purpose and m.steps
+        path = mission_trajectory(m, 10.0, np.zeros(3), np.eye(3), motion)
+        ref, end = ToolReference(), min(path.end, 60.0)
+        speeds = []
+        for t in np.arange(10.0, end + 1.0, 0.01):
+            path.sample(t, ref)
+            speeds.append(np.linalg.norm(ref.v))
+            assert np.isfinite(ref.p).all()
+        assert max(speeds) <= motion.max_speed * 1.001
+    once = mission_trajectory(load_mission("inspect"), 0.0, np.zeros(3), np.eye(3), motion)
+    assert math.isfinite(once.end)
+    assert np.allclose(once.sample(once.end + 1, ToolReference()).p, 0.0)  # back, holding
+
+
+def test_mission_errors_name_file_and_line(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("purpose: x\nsteps:\n  - {kind: hold, duration: 0}\n  - {kind: jump}\n")
+    with pytest.raises(ConfigError) as e:
+        load_mission(str(bad))
+    text = "\n".join(e.value.problems)
+    assert "bad.yaml:3: steps[0].duration" in text and "bad.yaml:4: steps[1].kind" in text
+    with pytest.raises(ConfigError):
+        load_mission("no-such-mission")
+
+
+def test_loop_config_checks_the_stop_time(tmp_path):
+    from uvmsd.config import parse_config
+
+    text = DEFAULT_CONFIG.read_text().replace(
+        "  slow_rate_hz: 50.0", "  slow_rate_hz: 50.0\n  stop: {hold_s: 0.4, ramp_s: 0.3}", 1)
+    with pytest.raises(ConfigError) as e:
+        parse_config(text, "x.yaml")
+    assert "loop.stop.ramp_s" in str(e.value) and "0.5" in str(e.value)

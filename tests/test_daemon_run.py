@@ -1,0 +1,290 @@
+"""The daemon running for real: control thread, supervisor, sd_notify, signals, CLI, timing
+helpers. Behaviour only: a slow machine makes worse figures, never a failure (the figures are
+the loop benchmark's job)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from uvmsd.cli import DEFAULT_CONFIG, main
+from uvmsd.config import load_config
+from uvmsd.daemon import Daemon, Executive, Notifier, RunOptions, rt
+from uvmsd.daemon.timing import TimingStats, percentiles, wait_until
+
+ROOT = Path(__file__).resolve().parents[1]
+SUMMARY_KEYS = ("ticks", "overruns", "wake_p50_us", "wake_p99_us", "wake_max_us",
+                "compute_p99_us", "faults", "ee_rms_error_m", "mode")
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_config(DEFAULT_CONFIG)
+
+
+def _fast_cfg(cfg, **rt_changes):
+    realtime = dataclasses.replace(cfg.loop.realtime, **rt_changes)
+    return dataclasses.replace(cfg, loop=dataclasses.replace(cfg.loop, realtime=realtime))
+
+
+def test_daemon_runs_a_mission_in_real_time_and_summarises(cfg):
+    lines: list[str] = []
+    d = Daemon(cfg, RunOptions(duration=0.8, mission="demo", telemetry=False, signals=False,
+                               status=lines.append, log=lines.append))
+    t0 = time.monotonic()
+    s = d.run()
+    wall = time.monotonic() - t0
+    for key in SUMMARY_KEYS:
+        assert key in s
+    json.dumps(s, allow_nan=False)
+    assert s["exit_code"] == 0 and s["error"] == "" and s["faults"] == 0
+    assert s["mode"] == "TRACK" and s["final_mode"] == "STOPPING"
+    assert s["stop_reason"] == "duration" and s["last_command_safe"]
+    assert s["ticks"] > 50 and wall >= 0.8  # real time, not lock-step
+    assert s["ee_rms_error_m"] < 0.05
+    assert {r["step"] for r in s["realtime"]} >= {"mlockall", "gc_freeze"}
+    assert any("TRACK" in line for line in lines)  # status line and mode events
+    import gc
+
+    assert gc.isenabled()  # thawed for the caller
+
+
+def test_control_thread_error_still_writes_the_safe_action(cfg):
+    d = Daemon(_fast_cfg(cfg, priority=0), RunOptions(duration=5.0, telemetry=False,
+                                                      signals=False))
+    backend, writes, calls = d.backend, [], [0]
+    read, write = backend.read, backend.write
+
+    def failing_read(t, dt):
+        calls[0] += 1
+        if calls[0] > 40:
+            raise RuntimeError("driver died")
+        return read(t, dt)
+
+    def spy_write(t, dt, cmd):
+        writes.append(cmd.tau_m.copy())
+        return write(t, dt, cmd)
+
+    backend.read, backend.write = failing_read, spy_write
+    s = d.run()
+    assert s["exit_code"] == 1 and "driver died" in s["error"]
+    qdot = backend.actuators.qdot
+    tau_max = d.model.tau_max
+    assert np.allclose(writes[-1], np.clip(-cfg.loop.safe_damping * qdot, -tau_max, tau_max),
+                       atol=1e-6) or np.all(writes[-1] == 0)
+
+
+def test_watchdog_is_fed_only_while_the_loop_ticks():
+    class FakeExecutive:
+        error = None
+
+        class done:  # noqa: N801
+            @staticmethod
+            def is_set():
+                return False
+
+    ex = FakeExecutive()
+    ex.last_tick_ns = time.monotonic_ns()
+    assert Daemon.healthy(ex, 100_000_000)
+    ex.last_tick_ns -= 200_000_000
+    assert not Daemon.healthy(ex, 100_000_000)
+    ex.last_tick_ns = time.monotonic_ns()
+    ex.error = RuntimeError("x")
+    assert not Daemon.healthy(ex, 100_000_000)
+
+
+# ---------------------------------------------------------------- sd_notify
+
+
+def _notify_socket(path: Path) -> socket.socket:
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    s.bind(str(path))
+    s.settimeout(0.0)
+    return s
+
+
+def _drain(s: socket.socket) -> list[str]:
+    out = []
+    while True:
+        try:
+            out.append(s.recv(4096).decode())
+        except BlockingIOError:
+            return out
+
+
+def test_notifier_paths_abstract_namespace_and_watchdog_pid(tmp_path):
+    assert not Notifier({}).enabled and Notifier({}).send(READY=1) is False
+    s = _notify_socket(tmp_path / "n.sock")
+    n = Notifier({"NOTIFY_SOCKET": str(tmp_path / "n.sock"), "WATCHDOG_USEC": "2000000"})
+    assert n.watchdog_s == 2.0
+    assert n.ready("HOLD") and n.watchdog() and n.stopping()
+    assert _drain(s) == ["READY=1\nSTATUS=HOLD", "WATCHDOG=1", "STOPPING=1"]
+    n.close()
+    n.close()
+    name = f"uvmsd-test-{os.getpid()}"
+    a = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    a.bind("\0" + name)
+    a.settimeout(0.0)
+    assert Notifier({"NOTIFY_SOCKET": "@" + name}).status("x\ny")
+    assert _drain(a) == ["STATUS=x y"]
+    other = Notifier({"NOTIFY_SOCKET": "@" + name, "WATCHDOG_USEC": "100", "WATCHDOG_PID": "1"})
+    assert other.watchdog_s == 0.0  # the watchdog is someone else's
+    a.close()
+    s.close()
+
+
+def test_daemon_notifies_ready_watchdog_status_stopping(cfg, tmp_path):
+    import threading
+
+    s = _notify_socket(tmp_path / "n.sock")
+    s.settimeout(0.5)
+    got: list[str] = []
+
+    def receive():  # blocks in recv: like systemd, never busy
+        while True:
+            try:
+                got.append(s.recv(4096).decode())
+            except (TimeoutError, OSError):
+                return
+
+    receiver = threading.Thread(target=receive)
+    receiver.start()
+    env = {"NOTIFY_SOCKET": str(tmp_path / "n.sock"), "WATCHDOG_USEC": "200000"}
+    d = Daemon(_fast_cfg(cfg, priority=0), RunOptions(duration=0.8, telemetry=False,
+                                                      signals=False, environ=env))
+    d.run()
+    receiver.join(5.0)
+    s.close()
+    ready = [i for i, m in enumerate(got) if m.startswith("READY=1")]
+    assert ready, got
+    assert got.count("WATCHDOG=1") >= 2  # every 0.1 s while healthy, after start-up
+    assert any(m.startswith("STATUS=") and "HOLD" in m for m in got)
+    assert got[-1].startswith("STOPPING=1")
+
+
+# ---------------------------------------------------------------- signals (a real process)
+
+
+def _spawn(tmp_path, *args):
+    sock = tmp_path / "notify.sock"
+    listener = _notify_socket(sock)
+    listener.settimeout(60.0)
+    env = dict(os.environ, NOTIFY_SOCKET=str(sock), PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "uvmsd.cli", "run", "--json", "--no-telemetry", *args],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    while not listener.recv(4096).decode().startswith("READY=1"):
+        pass
+    listener.close()
+    return proc
+
+
+def test_sigterm_stops_cleanly_with_exit_0(tmp_path):
+    proc = _spawn(tmp_path, "--mission", "demo")
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    s = json.loads(out)
+    assert s["stop_reason"] == "SIGTERM" and s["final_mode"] == "STOPPING"
+    assert s["mode"] == "TRACK" and s["last_command_safe"]
+    assert s["stop_s"] <= 0.5 + 0.01  # hold + ramp within 0.5 s of loop time
+
+
+def test_second_signal_aborts_at_once_with_the_safe_action(tmp_path):
+    proc = _spawn(tmp_path)
+    proc.send_signal(signal.SIGINT)
+    time.sleep(0.05)  # two pending SIGINTs would merge into one
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 128 + signal.SIGINT, err
+    s = json.loads(out)
+    assert s["last_command_safe"] and s["stop_reason"] == "SIGINT"
+
+
+# ---------------------------------------------------------------- CLI, timing, rt
+
+
+def test_cli_run_json(capsys):
+    assert main(["run", "--duration", "0.3", "--json", "--no-telemetry"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    for key in SUMMARY_KEYS:
+        assert key in s
+    assert s["mode"] == "HOLD"
+
+
+def test_cli_run_scenario_ends_with_it(capsys):
+    assert main(["run", "--scenario", "reach", "--duration", "0.4", "--json",
+                 "--no-telemetry"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["scenario"] == "reach" and s["mode"] == "TRACK"
+
+
+def test_wait_until_and_stats():
+    deadline = time.monotonic_ns() + 2_000_000
+    assert wait_until(deadline, 300_000) >= deadline
+    stats = TimingStats(window=100)
+    rng = np.random.default_rng(0)
+    samples = rng.exponential(50.0, 5000)
+    for x in samples:
+        stats.record(x, 2 * x)
+    run = stats.run_stats()
+    assert abs(run["wake_p99_us"] - np.percentile(samples, 99)) <= 0.2
+    assert run["wake_max_us"] == samples.max()
+    assert abs(run["compute_p50_us"] - 2 * np.median(samples)) <= 0.2
+    w = stats.window_stats()
+    assert w["wake_max_us"] == samples[-100:].max()
+    assert percentiles(samples)["p50_us"] == pytest.approx(np.median(samples))
+    stats.record(-3.0, 1e9)  # early or absurd values land in the end bins, never raise
+    assert stats.run_stats()["compute_max_us"] == 1e9
+
+
+def test_realtime_steps_report_instead_of_failing():
+    for r in rt.thread_setup(1, (0,), 1):  # on this (test) thread; reverted below
+        assert r.step in ("sched_fifo", "affinity", "timer_slack") and r.detail
+    rt.normal_policy()
+    os.sched_setaffinity(0, range(os.cpu_count() or 1))
+    assert rt.thread_setup(0, (), 0) == []
+    assert rt.thread_setup(1, (10_000,), 0)[-1].ok is False  # no such CPU: refused, reported
+    rt.normal_policy()
+    r = rt.lock_memory()
+    assert r.step == "mlockall" and r.detail
+    rt.unlock_memory()
+
+
+def test_executive_skips_whole_lost_periods(cfg):
+    """A tick that blocks for 3.5 periods: one overrun, the lost deadlines skipped."""
+    from uvmsd.daemon import DaemonTick, make_backend
+    from uvmsd.model import build_model
+
+    model = build_model(cfg.plant)
+    backend = make_backend(cfg, model)
+    backend.activate()
+    tick = DaemonTick(model, cfg.control, cfg.loop, stop_after=0.3)
+    real = tick.tick
+
+    def slow_once(i, t, meas, _n=[0]):  # noqa: B006
+        _n[0] += 1
+        if _n[0] == 50:
+            time.sleep(3.5 * tick.dt)
+        return real(i, t, meas)
+
+    tick.tick = slow_once
+    realtime = dataclasses.replace(cfg.loop.realtime, priority=0)
+    ex = Executive(backend, tick, cfg.loop.fast_rate_hz, realtime)
+    ex.start()
+    assert ex.join(10.0)
+    assert ex.error is None
+    assert ex.stats.overruns >= 1 and ex.stats.skipped >= 2
+    backend.shutdown()

@@ -1,0 +1,109 @@
+"""HIL loopback: `uvmsd canhub` and `uvmsd sim-server` as subprocesses, the HardwareBackend and a
+real-time closed loop in this process (the daemon end-to-end test comes with the daemon)."""
+
+from __future__ import annotations
+
+import dataclasses
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from drivers.mavlink import MavlinkLink
+from sim.hil_server import counterpart_url
+from uvmsd.backend import Command
+from uvmsd.bench.hil import HIL_CONFIG, HilRig, realtime_loop, true_summary, wait_for_state
+from uvmsd.closedloop import run as lockstep
+from uvmsd.config import load_config
+from uvmsd.scenario import load_scenario
+
+CFG = load_config(HIL_CONFIG)
+
+
+def _wait(cond, timeout: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.01)
+    return bool(cond())
+
+
+def test_counterpart_urls():
+    assert counterpart_url("udpin:0.0.0.0:14550") == "udpout:127.0.0.1:14550"
+    assert counterpart_url("udpout:10.0.0.2:14551") == "udpin:10.0.0.2:14551"
+    assert counterpart_url("tcp:127.0.0.1:5760") == "tcpin:127.0.0.1:5760"
+    with pytest.raises(ValueError):
+        counterpart_url("/dev/ttyACM0")
+
+
+def test_reach_over_mavlink_and_can():
+    """The tool reaches the `reach` target: TRUE error over the last second < 1.5 cm (the
+    in-process run: ~4 mm), TRUE RMS error within
+    2x the in-process lock-step run + 3 mm (the README's 1.5x goal is checked by `bench hil`
+    on an idle machine; this bound holds on a loaded 2-core one)."""
+    duration = 5.0
+    scenario = load_scenario("reach")
+    reference, _ = lockstep(CFG, scenario, duration=duration)
+    with HilRig(CFG, sim_args=("--scenario", "reach", "--rate", "ATTITUDE=50",
+                               "--trace-hz", "50")) as rig:
+        backend = rig.backend
+        backend.activate()
+        assert backend.silent_joints == []
+        assert wait_for_state(backend, 10.0)
+        result = realtime_loop(rig.cfg, backend, scenario, duration)
+        stats = backend.stats()
+    final = rig.final
+    true = true_summary(final, result, duration)
+    final_error, rms = true["ee_true_final_error_m"], true["ee_true_rms_error_m"]
+    assert result["faults"] == 0
+    assert final_error < 0.015, final_error
+    assert rms < 2.0 * reference["ee_rms_error_m"] + 0.003, (rms, reference["ee_rms_error_m"])
+    assert stats["mavlink"]["intervals"] == {"ATTITUDE": "accepted",
+                                             "LOCAL_POSITION_NED": "accepted"}
+    assert stats["mavlink"]["link_ok"] and stats["can"]["replies"] > 1000
+    assert final["counters"]["commands"] > 1000
+
+
+def test_node_safe_torque_then_silence_gives_stale_stamps_and_link_loss():
+    cfg = dataclasses.replace(CFG, backend=dataclasses.replace(
+        CFG.backend, mavlink=dataclasses.replace(CFG.backend.mavlink, link_timeout_s=0.5)))
+    with HilRig(cfg) as rig:
+        backend = rig.backend
+        assert isinstance(backend.mavlink, MavlinkLink)
+        backend.activate()
+        assert wait_for_state(backend, 10.0)
+        tau = np.array([5.0, 0, 0, 0, 0, 0])
+        t_end = time.monotonic() + 0.3
+        while time.monotonic() < t_end:
+            backend.write(time.monotonic(), 0.002, Command(tau))
+            time.sleep(0.002)
+        assert abs(backend.read(time.monotonic(), 0.002).joints.tau[0] - 5.0) < 0.05
+        time.sleep(0.3)  # commands stop: the node drops to zero torque after its timeout
+        assert backend.joints.start(wait_s=1.0) == []  # a special frame just asks for a reply
+        assert abs(backend.read(time.monotonic(), 0.002).joints.tau[0]) < 0.05
+        # the sim-server goes away: CAN and MAVLink fall silent
+        rig.sim.send_signal(signal.SIGTERM)
+        rig.sim.wait(timeout=10)
+        t_silent = time.monotonic()
+        time.sleep(0.2)
+        for _ in range(3):
+            backend.write(time.monotonic(), 0.002, Command(np.zeros(6)))
+        assert backend.joints.timed_out() == list(range(6))
+        m = backend.read(time.monotonic(), 0.002)
+        assert (m.joints.stamp < t_silent + 0.01).all()
+        assert m.vehicle.attitude_stamp < t_silent + 0.01
+        assert _wait(lambda: not backend.mavlink.link_ok, 3.0)
+        assert backend.stats()["can"]["unanswered"] >= 6
+
+
+@pytest.mark.parametrize("argv", [["sim-server", "--help"], ["canhub", "--help"],
+                                  ["bench", "hil", "--help"]])
+def test_help_of_the_hil_commands(argv, capsys):
+    from uvmsd.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 0
+    assert "usage" in capsys.readouterr().out

@@ -1,0 +1,110 @@
+"""Real-time set-up, step by step; each step is optional and reports what the OS said.
+
+- :func:`lock_memory` (process): ``mlockall(MCL_CURRENT | MCL_FUTURE)`` through ctypes, so no
+  page fault stalls the loop (needs ``LimitMEMLOCK`` / CAP_IPC_LOCK).
+- :func:`thread_setup` (call it ON the control thread): SCHED_FIFO for this thread only
+  (``sched_setscheduler(0)`` acts on the calling thread; threads started later by it would
+  inherit it, so it starts none), CPU affinity, timer slack.
+- :func:`freeze_gc` (process, after start-up): ``gc.freeze()`` moves every object built so far
+  out of the collector's reach and ``gc.disable()`` stops the cyclic collector, whose pauses are
+  milliseconds; the tick creates no reference cycles, so reference counting frees everything.
+
+A step that fails is reported (``ok = False`` with the reason), never fatal: the loop still runs,
+only with worse timing.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import ctypes.util
+import gc
+import os
+import sys
+from dataclasses import dataclass
+
+MCL_CURRENT, MCL_FUTURE = 1, 2
+PR_SET_TIMERSLACK = 29
+
+
+@dataclass(frozen=True)
+class StepReport:
+    """What one set-up step did: ``ok`` False when the OS refused (``detail`` says why)."""
+
+    step: str
+    ok: bool
+    detail: str
+
+    def as_dict(self) -> dict:
+        return {"step": self.step, "ok": self.ok, "detail": self.detail}
+
+
+def _libc() -> ctypes.CDLL:
+    return ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
+
+
+def lock_memory() -> StepReport:
+    """``mlockall(MCL_CURRENT | MCL_FUTURE)`` (not real-time; once, at start-up)."""
+    if not sys.platform.startswith("linux"):
+        return StepReport("mlockall", False, f"not supported on {sys.platform}")
+    try:
+        libc = _libc()
+        if libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
+            err = ctypes.get_errno()
+            return StepReport("mlockall", False, f"{os.strerror(err)} (raise LimitMEMLOCK)")
+    except (OSError, AttributeError) as e:
+        return StepReport("mlockall", False, str(e))
+    return StepReport("mlockall", True, "current and future pages locked")
+
+
+def unlock_memory() -> None:
+    """``munlockall()`` (tests and in-process runs that return to a caller)."""
+    with contextlib.suppress(OSError, AttributeError):
+        _libc().munlockall()
+
+
+def thread_setup(priority: int, cpus: tuple[int, ...], timer_slack_ns: int) -> list[StepReport]:
+    """SCHED_FIFO ``priority`` (0 = skip), affinity ``cpus`` (empty = skip) and the timer slack
+    (0 = skip) of the CALLING thread (not real-time; once, on the control thread)."""
+    out = []
+    if priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            out.append(StepReport("sched_fifo", True, f"SCHED_FIFO priority {priority}"))
+        except (OSError, AttributeError) as e:
+            why = getattr(e, "strerror", None) or str(e)
+            out.append(StepReport("sched_fifo", False, f"{why} (raise LimitRTPRIO)"))
+    if cpus:
+        try:
+            os.sched_setaffinity(0, set(cpus))
+            out.append(StepReport("affinity", True, f"CPUs {sorted(cpus)}"))
+        except (OSError, AttributeError) as e:
+            out.append(StepReport("affinity", False, getattr(e, "strerror", None) or str(e)))
+    if timer_slack_ns > 0 and sys.platform.startswith("linux"):
+        try:
+            if _libc().prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(timer_slack_ns), 0, 0, 0) != 0:
+                raise OSError(ctypes.get_errno(), os.strerror(ctypes.get_errno()))
+            out.append(StepReport("timer_slack", True, f"{timer_slack_ns} ns"))
+        except (OSError, AttributeError) as e:
+            out.append(StepReport("timer_slack", False, getattr(e, "strerror", None) or str(e)))
+    return out
+
+
+def normal_policy() -> None:
+    """Back to SCHED_OTHER for the calling thread (tests and benchmarks that reuse a thread)."""
+    with contextlib.suppress(OSError, AttributeError):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+def freeze_gc() -> StepReport:
+    """``gc.freeze()`` then ``gc.disable()`` (not real-time; after start-up)."""
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    return StepReport("gc_freeze", True, f"{gc.get_freeze_count()} objects frozen, gc off")
+
+
+def thaw_gc() -> None:
+    """Undo :func:`freeze_gc` (in-process runs that return to a caller)."""
+    gc.unfreeze()
+    gc.enable()

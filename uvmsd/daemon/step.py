@@ -1,0 +1,112 @@
+"""One control tick, shared by the lock-step closed loop (`uvmsd sim`) and the daemon.
+
+``ControlStep`` owns what a tick needs (the controller, the vehicle estimator, the model's
+working data) and runs the fast-tick sequence of DESIGN.md section 6: estimate the vehicle
+(held or predicted between vehicle messages) -> evaluate the model once at the estimate ->
+the slow task when due (``u_slow``, ``tau_v`` held between slow ticks, Eqs. 59-66) -> the fast
+task -> the command. It knows nothing of clocks, threads or modes: the caller passes the time,
+the measurements and the reference sampled at that time.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..backend import Measurements
+from ..control import make_controller
+from ..control.estimator import VehicleEstimator
+from ..control.settings import ControlSettings
+from ..control.types import ControlOutput, StateEstimate, ToolReference
+from ..model import ModelData, UvmsModel, configuration, evaluate
+
+
+class ControlStep:
+    """Estimator + model evaluation + controller for one fast tick (real-time after ``__init__``).
+
+    ``__call__(t, meas, ref, slow)`` runs one tick and returns the controller's output (torques
+    within ``model.tau_max``, or the controller's safe output with ``fault`` set). The first call
+    resets the controller at the first estimate. ``degraded=True`` treats the vehicle as static
+    (``nu = 0``, ``eta`` frozen at the last estimate before degrading) and turns the slow task off
+    (``u_slow = 0``, vehicle wrench zero): the daemon's answer to a stale vehicle state.
+
+    After a call, ``estimate`` is the tick's state estimate and ``data`` the model evaluated at it.
+    """
+
+    def __init__(self, model: UvmsModel, settings: ControlSettings):
+        self.model = model
+        self.settings = settings
+        self.law = make_controller(settings.controller, model, settings)
+        self.estimator = VehicleEstimator.from_settings(settings)
+        self.data = ModelData(model)
+        self.qpin = np.zeros(model.nq)
+        self.mu = np.zeros(model.nv)
+        self.estimate: StateEstimate | None = None
+        self.started = False
+        self._q_ddot: np.ndarray | None = None
+        self._tau_v: np.ndarray | None = None
+        self._degraded = False
+        self._eta_static = np.zeros(6)
+
+    def restart(self) -> None:
+        """Reset the controller at the next tick (not real-time critical): after a fault or
+        when the reference jumps, the integral and the held slow terms start afresh."""
+        self.started = False
+
+    def state(self, t: float, meas: Measurements, joint_age: float = 0.0,
+              degraded: bool = False) -> StateEstimate:
+        """The tick's state estimate from ``meas`` (real-time); vehicle static when degraded."""
+        joints = meas.joints
+        est = self.estimator.update(
+            t, meas.vehicle, joints.q, joints.qdot, joint_age,
+            self.data if self.started else None, self._q_ddot, self._tau_v,
+        )
+        if degraded:
+            if not self._degraded:
+                self._eta_static[:] = est.eta
+            est.eta[:] = self._eta_static
+            est.nu[:] = 0.0
+            est.nu_dot = None
+        self._degraded = degraded
+        return est
+
+    def evaluate(self, est: StateEstimate) -> ModelData:
+        """Evaluate the model at ``est`` into ``self.data`` (real-time)."""
+        configuration(est.eta, est.q, out=self.qpin)
+        self.mu[:6] = est.nu
+        self.mu[6:] = est.qdot
+        return evaluate(self.model, self.data, self.qpin, self.mu)
+
+    def control(self, t: float, est: StateEstimate, ref: ToolReference, slow: bool,
+                degraded: bool = False) -> ControlOutput:
+        """Slow task (when ``slow``) and fast task at the evaluated ``self.data`` (real-time)."""
+        law = self.law
+        if not self.started:
+            law.reset(est, ref)
+            self.started = True
+        if degraded:
+            law.u_slow[:] = 0.0
+            if law.tau_v is not None:
+                law.tau_v[:] = 0.0
+        elif slow:
+            law.update_slow(t, est, self.data)
+        out = law.update_fast(t, est, ref, self.data)
+        self._q_ddot, self._tau_v = out.u, out.tau_v
+        return out
+
+    def __call__(self, t: float, meas: Measurements, ref: ToolReference, slow: bool,
+                 joint_age: float = 0.0, degraded: bool = False) -> ControlOutput:
+        """One tick: estimate, evaluate, control (real-time; never raises for bad inputs)."""
+        est = self.estimate = self.state(t, meas, joint_age, degraded)
+        self.evaluate(est)
+        return self.control(t, est, ref, slow, degraded)
+
+
+_add = np.add.reduce
+
+
+def finite(x: np.ndarray) -> bool:
+    """True when every entry of ``x`` is finite (real-time: one reduction, ~0.7 us; a sum that
+    overflows, |x| ~ 1e308, also counts as non-finite)."""
+    return math.isfinite(_add(x, None))

@@ -1,0 +1,100 @@
+"""The fast-tick record dtype and its JSON form (payload of ``state``, schema ``uvms.State``).
+
+JSON has no NaN or infinity (browsers' ``JSON.parse`` rejects them), so every non-finite number
+is written as ``null``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from typing import Any
+
+import numpy as np
+
+_SQUARE = ("R_e", "R_d")  # stored as 9 numbers (rows), sent as 3x3
+
+
+def state_dtype(n: int) -> np.dtype:
+    """The numpy structured dtype of one fast-tick record for an arm of ``n`` joints.
+
+    Fields (NED inertial frame, body FRD, SI units, radians; DESIGN.md section 2): ``t`` loop
+    time (s), ``mode`` (the daemon's code), ``flags`` (bit field), ``eta`` (6, m and rad),
+    ``nu`` (6, m/s and rad/s), ``q`` (n, rad), ``qdot`` (n, rad/s), ``tau_m`` (n, N m),
+    ``tau_v`` (6, N and N m), ``p_e`` (3, m), ``R_e`` (9, rows of NED <- tool), ``p_d`` (3, m),
+    ``R_d`` (9), ``ee_error`` (m), ``u_slow`` (n, rad/s^2, Eq. 64), ``wake_us`` (wake-up
+    lateness, us), ``compute_us`` (tick compute time, us).
+    """
+    if n < 1:
+        raise ValueError(f"n must be >= 1, got {n}")
+    return np.dtype(
+        [
+            ("t", "f8"),
+            ("mode", "i4"),
+            ("flags", "u4"),
+            ("eta", "f8", (6,)),
+            ("nu", "f8", (6,)),
+            ("q", "f8", (n,)),
+            ("qdot", "f8", (n,)),
+            ("tau_m", "f8", (n,)),
+            ("tau_v", "f8", (6,)),
+            ("p_e", "f8", (3,)),
+            ("R_e", "f8", (9,)),
+            ("p_d", "f8", (3,)),
+            ("R_d", "f8", (9,)),
+            ("ee_error", "f8"),
+            ("u_slow", "f8", (n,)),
+            ("wake_us", "f8"),
+            ("compute_us", "f8"),
+        ]
+    )
+
+
+def state_dicts(seq: int, block: np.ndarray) -> list[dict[str, Any]]:
+    """The ``uvms.State`` objects of consecutive records ``block`` numbered from ``seq``."""
+    k = len(block)
+    columns: dict[str, list[Any]] = {"seq": list(range(seq, seq + k))}
+    finite = True
+    for name in block.dtype.names or ():
+        col = block[name]
+        if col.dtype.kind == "f":
+            finite = finite and bool(np.isfinite(col).all())
+        if name in _SQUARE:
+            col = col.reshape(k, 3, 3)
+        columns[name] = col.tolist()
+    names = list(columns)
+    rows = [dict(zip(names, values, strict=True)) for values in zip(*columns.values(), strict=True)]
+    return rows if finite else [_finite(row) for row in rows]
+
+
+def _finite(value: Any) -> Any:
+    """``value`` with every non-finite float replaced by None (JSON null)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value
+
+
+def _default(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: getattr(value, f.name) for f in dataclasses.fields(value)}
+    if isinstance(value, (set, frozenset, tuple)):
+        return list(value)
+    return str(value)
+
+
+def dumps(obj: Any) -> bytes:
+    """Strict JSON (UTF-8): numpy values and dataclasses converted, non-finite numbers null."""
+    try:
+        return json.dumps(obj, default=_default, allow_nan=False, separators=(",", ":")).encode()
+    except ValueError:  # a NaN or infinity somewhere
+        plain = json.loads(json.dumps(obj, default=_default))
+        return json.dumps(_finite(plain), separators=(",", ":")).encode()

@@ -1,0 +1,390 @@
+"""The telemetry publisher process: drains the ring and queues, publishes on zenoh, records MCAP.
+
+One thread does everything every ``POLL_S``: read the new fast-tick records, write each to MCAP
+(``/state``) and the decimated ones to zenoh (``state``), the link poses at ``frames_hz``
+(``/tf``), the scene once a second (``/scene``); forward events, status (on change and every
+``status_period_s``) and timing (every ``timing_period_s``); answer the ``status`` and
+``config`` queries; validate commands. zenoh delivers samples and queries into bounded channels
+that this thread polls, so no zenoh callback touches the MCAP writer.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import multiprocessing
+import os
+import queue
+import time
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from ..config import Config
+from ..model import build_model
+from .commands import CommandGate, CommandRejected
+from .encode import dumps, state_dicts, state_dtype
+from .recorder import Recorder
+from .ring import (
+    COMMANDS,
+    CONSUMED,
+    DROPPED,
+    PUBLISHED,
+    QUEUE_DROPPED,
+    RECORDED,
+    STOP,
+    TAIL,
+    Ring,
+)
+from .scene import RobotScene
+from .session import keys, open_session
+
+log = logging.getLogger(__name__)
+
+POLL_S = 0.01  # s between drains
+NICE = 10  # scheduling niceness added to the publisher process
+READ_LIMIT = 4096  # records per drain at most
+SCENE_PERIOD_S = 1.0
+STATUS_MIN_S = 0.1  # s between status publications on change
+REANCHOR_NS = 5_000_000_000  # re-map loop time onto the wall clock past this drift
+
+
+class _Decimator:
+    """Passes times at most every ``1/rate_hz`` on average (a steady phase; resets on jumps)."""
+
+    def __init__(self, rate_hz: float):
+        self.period = 1.0 / rate_hz
+        self.next = -np.inf
+        self.last = -np.inf
+
+    def __call__(self, t: float) -> bool:
+        """Whether the sample at time ``t`` (s) passes."""
+        passed = t < self.last or t >= self.next
+        if passed:
+            steady = self.last <= t < self.next + self.period
+            self.next = self.next + self.period if steady else t + self.period
+        self.last = t
+        return passed
+
+
+class Publisher:
+    """The process's state; :func:`run` drives it. See the module docstring."""
+
+    def __init__(
+        self,
+        cfg: Config,
+        n: int,
+        ring: Ring,
+        up: Any,
+        down: Any,
+        record_dir: str | None,
+    ):
+        self.cfg, self.tcfg, self.n = cfg, cfg.telemetry, n
+        self.ring, self.up, self.down = ring, up, down
+        self.keys = keys(cfg.name)
+        self.gate = CommandGate(self.tcfg.commands)
+        self.session: zenoh.Session | None = None
+        self.publishers: dict[str, zenoh.Publisher] = {}
+        self.declared: list[Any] = []
+        self.queryables: list[Any] = []
+        self.subscribers: dict[str, Any] = {}
+        mcap = self.tcfg.mcap
+        self.recorder: Recorder | None = None
+        if mcap.enabled:
+            directory = record_dir if record_dir is not None else mcap.dir
+            self.recorder = Recorder(mcap, directory, cfg.name)
+        self.scene = RobotScene(build_model(cfg.plant))
+        self.state_gate = _Decimator(self.tcfg.state_rate_hz)
+        self.frames_gate = _Decimator(mcap.frames_hz)
+        self.offset_ns: int | None = None
+        self.vehicle_xyz: np.ndarray | None = None
+        self.latest_status: dict[str, Any] = {}
+        self.latest_status_data = b"{}"
+        self.latest_timing: dict[str, Any] = {}
+        self.status_dirty = True
+        self.status_payload = b"{}"
+        self.config_payload = dumps(cfg)
+        now = time.monotonic()
+        self.next_status = self.next_timing = now
+        self.last_status = -np.inf
+        self.next_scene = 0.0
+        self.window = {"start": now, "records": 0, "published": 0, "recorded": 0}
+        self.rates = {"records_per_s": 0.0, "messages_per_s": 0.0, "mcap_messages_per_s": 0.0}
+        self.published = 0
+
+    # ------------------------------------------------------------ set-up and tear-down
+
+    def open(self) -> None:
+        """Open the zenoh session, declare everything, start the first MCAP file."""
+        self.session = s = open_session(self.tcfg.zenoh)
+        enc = zenoh.Encoding.APPLICATION_JSON
+        for topic in ("state", "timing", "status", "events"):
+            self.publishers[topic] = s.declare_publisher(self.keys[topic], encoding=enc)
+        self.declared.append(s.liveliness().declare_token(self.keys["alive"]))
+        for topic in ("status", "config"):
+            self.queryables.append((topic, s.declare_queryable(self.keys[topic])))
+        if self.tcfg.commands.enabled:
+            for kind in ("target", "mode"):
+                self.subscribers[kind] = s.declare_subscriber(
+                    self.keys[f"cmd/{kind}"], zenoh.handlers.RingChannel(16)
+                )
+        if self.recorder is not None:
+            self._open_file()
+
+    def _open_file(self) -> None:
+        assert self.recorder is not None
+        path = self.recorder.open()
+        self.next_scene = 0.0
+        self._event("recording_started", path=str(path))
+
+    def close(self) -> None:
+        """Final drain of everything, then finish the MCAP file and close the session."""
+        self.step(final=True)
+        self._event("telemetry_stopped", dropped=self._dropped())
+        if self.recorder is not None:
+            self.recorder.close()
+        for _, q in self.queryables:
+            q.undeclare()
+        for sub in self.subscribers.values():
+            sub.undeclare()
+        for token in self.declared:
+            token.undeclare()
+        for pub in self.publishers.values():
+            pub.undeclare()
+        if self.session is not None:
+            self.session.close()
+
+    # ------------------------------------------------------------ the loop body
+
+    def step(self, final: bool = False) -> None:
+        """One drain: records, the control side's messages, commands, queries, periodic topics."""
+        now_ns = time.time_ns()
+        lag = 0 if final else 1
+        while self.ring.pending(lag):
+            self._records(now_ns, lag)
+        self._messages(final)
+        for kind, sub in self.subscribers.items():
+            while (sample := sub.try_recv()) is not None:
+                self._command(kind, sample)
+        for topic, q in self.queryables:
+            while (query := q.try_recv()) is not None:
+                self._reply(topic, query)
+        self._periodic(time.monotonic())
+
+    def _records(self, now_ns: int, lag: int) -> None:
+        seq, block = self.ring.read(lag, READ_LIMIT)
+        if not len(block):
+            return
+        t = block["t"]
+        last_t = float(t[-1])
+        if np.isfinite(last_t) and (
+            self.offset_ns is None or abs(int(last_t * 1e9) + self.offset_ns - now_ns) > REANCHOR_NS
+        ):
+            self.offset_ns = now_ns - int(last_t * 1e9)
+        offset = self.offset_ns if self.offset_ns is not None else now_ns
+        rows = state_dicts(seq, block)
+        rec = self.recorder
+        state_pub = self.publishers["state"]
+        for i, row in enumerate(rows):
+            ti = float(t[i])
+            log_ns = int(ti * 1e9) + offset if np.isfinite(ti) else now_ns
+            data = dumps(row)
+            if rec is not None:
+                rec.write_raw("/state", log_ns, data, now_ns)
+            if np.isfinite(ti) and self.state_gate(ti):
+                state_pub.put(data)
+                self.published += 1
+            if rec is not None and np.isfinite(ti) and self.frames_gate(ti):
+                eta, q = block["eta"][i], block["q"][i]
+                if np.isfinite(eta).all() and np.isfinite(q).all():
+                    rec.write("/tf", log_ns, self.scene.transforms(log_ns, eta, q), now_ns)
+        eta_last = block["eta"][-1, :3]
+        if np.isfinite(eta_last).all():
+            self.vehicle_xyz = eta_last.copy()
+        self.ring.release(len(block))
+        self.window["records"] += len(block)
+
+    def _messages(self, final: bool) -> None:
+        """Drain the control side's queue: events now, status and timing as latest values."""
+        while True:
+            try:
+                item = self.up.get(timeout=0.05) if final else self.up.get_nowait()
+            except queue.Empty:
+                return
+            except (EOFError, OSError):  # the control process is gone
+                return
+            what, stamp = item[0], item[1]
+            if what == "event":
+                self._event(item[2], source="daemon", stamp=stamp, **item[3])
+            elif what == "status":
+                data = dumps(item[2])
+                if data != self.latest_status_data:
+                    self.latest_status, self.latest_status_data = item[2], data
+                    self.status_dirty = True
+            elif what == "timing":
+                self.latest_timing = item[2]
+
+    def _event(
+        self, kind: str, source: str = "telemetry", stamp: float | None = None, **fields: Any
+    ) -> None:
+        stamp = time.time() if stamp is None else stamp
+        payload = {**fields, "name": self.cfg.name, "stamp": stamp, "kind": kind, "source": source}
+        data = dumps(payload)
+        if self.recorder is not None and self.recorder.path is not None:
+            self.recorder.write_raw("/events", int(stamp * 1e9), data)
+        if "events" in self.publishers:
+            self.publishers["events"].put(data)
+            self.published += 1
+
+    def _dropped(self) -> int:
+        return int(self.ring.counters[DROPPED])
+
+    def _status(self) -> dict[str, Any]:
+        rec = self.recorder
+        return {
+            "name": self.cfg.name,
+            "stamp": time.time(),
+            "daemon": self.latest_status,
+            "commands_enabled": self.tcfg.commands.enabled,
+            "recording": str(rec.path) if rec is not None and rec.path is not None else None,
+            "dropped": self._dropped(),
+            "queue_dropped": int(self.ring.counters[QUEUE_DROPPED]),
+        }
+
+    def _periodic(self, now: float) -> None:
+        rec = self.recorder
+        w = self.window
+        if now - w["start"] >= 1.0:
+            span = now - w["start"]
+            recorded = rec.messages if rec is not None else 0
+            self.rates = {
+                "records_per_s": round(w["records"] / span, 1),
+                "messages_per_s": round((self.published - w["published"]) / span, 1),
+                "mcap_messages_per_s": round((recorded - w["recorded"]) / span, 1),
+            }
+            self.window = {
+                "start": now,
+                "records": 0,
+                "published": self.published,
+                "recorded": recorded,
+            }
+        changed = self.status_dirty and now - self.last_status >= STATUS_MIN_S
+        if changed or now >= self.next_status:
+            status = self._status()
+            self.status_payload = data = dumps(status)
+            self.publishers["status"].put(data)
+            self.published += 1
+            if rec is not None:
+                rec.write_raw("/status", time.time_ns(), data)
+            self.status_dirty = False
+            self.last_status = now
+            self.next_status = now + self.tcfg.status_period_s
+        if now >= self.next_timing:
+            timing = {
+                "name": self.cfg.name,
+                "stamp": time.time(),
+                "loop": self.latest_timing,
+                "telemetry": {
+                    **self.rates,
+                    "ring_fill": self.ring.pending(0),
+                    "dropped": self._dropped(),
+                    "queue_dropped": int(self.ring.counters[QUEUE_DROPPED]),
+                },
+            }
+            data = dumps(timing)
+            self.publishers["timing"].put(data)
+            self.published += 1
+            if rec is not None:
+                rec.write_raw("/timing", time.time_ns(), data)
+            self.next_timing = now + self.tcfg.timing_period_s
+        if rec is not None:
+            if now >= self.next_scene:
+                ns = time.time_ns()
+                rec.write("/scene", ns, self.scene.scene(ns))
+                self.next_scene = now + SCENE_PERIOD_S
+            rec.tick()
+            if rec.due():
+                self._open_file()
+        c = self.ring.counters
+        c[CONSUMED] = int(c[TAIL])
+        c[PUBLISHED] = self.published
+        c[RECORDED] = rec.messages if rec is not None else 0
+
+    # ------------------------------------------------------------ requests from zenoh
+
+    def _reply(self, topic: str, query: zenoh.Query) -> None:
+        data = self.status_payload if topic == "status" else self.config_payload
+        with contextlib.suppress(zenoh.ZError):
+            query.reply(query.key_expr, data, encoding=zenoh.Encoding.APPLICATION_JSON)
+        query.drop()
+
+    def _command(self, kind: str, sample: zenoh.Sample) -> None:
+        payload = sample.payload.to_bytes()
+        key = str(sample.key_expr)
+        stamp = time.time()
+        reason, command_id = None, None
+        try:
+            command, command_id = self.gate.check(kind, payload, self.vehicle_xyz, time.monotonic())
+            try:
+                self.down.put_nowait(command)
+            except queue.Full:
+                raise CommandRejected(
+                    "busy: the daemon has not taken earlier commands", command_id
+                ) from None
+            self.ring.counters[COMMANDS] = int(self.ring.counters[COMMANDS]) + 1
+            self._event("command_accepted", key=key, id=command_id, command=command)
+        except CommandRejected as exc:
+            reason, command_id = exc.reason, exc.command_id
+            self._event("command_rejected", key=key, id=command_id, reason=reason)
+        if self.recorder is not None:
+            record = {
+                "stamp": stamp,
+                "key": key,
+                "accepted": reason is None,
+                "reason": reason,
+                "payload": payload.decode("utf-8", "replace"),
+            }
+            self.recorder.write("/commands", int(stamp * 1e9), record)
+
+
+def run(
+    cfg: Config,
+    n: int,
+    shm_name: str,
+    capacity: int,
+    up: Any,
+    down: Any,
+    handshake: Any,
+    record_dir: str | None,
+) -> None:
+    """Entry point of the publisher process (``multiprocessing`` target)."""
+    with contextlib.suppress(OSError):
+        os.nice(NICE)  # below the control loop: telemetry waits, control does not
+    ring = Ring.attach(shm_name, state_dtype(n), capacity)
+    parent = multiprocessing.parent_process()
+    try:
+        publisher = Publisher(cfg, n, ring, up, down, record_dir)
+        publisher.open()
+    except Exception as exc:  # reported to TelemetryLink.start, which raises it
+        handshake.send(f"{type(exc).__name__}: {exc}")
+        handshake.close()
+        ring.close()
+        return
+    handshake.send("ok")
+    handshake.close()
+    last_error = ""
+    try:
+        while not ring.counters[STOP] and (parent is None or parent.is_alive()):
+            try:
+                publisher.step()
+            except Exception as exc:  # keep publishing: one bad message must not end telemetry
+                if str(exc) != last_error:
+                    log.exception("telemetry step failed")
+                    last_error = str(exc)
+            time.sleep(POLL_S)
+    finally:
+        publisher.close()
+        down.cancel_join_thread()  # undelivered commands are moot once we stop
+        down.close()
+        ring.close()
