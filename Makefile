@@ -1,5 +1,5 @@
 # Two commands do all the set-up on a fresh machine with Python >= 3.10 and make:
-#   make run   - the main job (the daemon on the simulated ODIN)
+#   make run   - the main job: the daemon on the simulated ODIN in real time (Ctrl-C stops it)
 #   make test  - lint and the whole test suite
 PYTHON ?= python3
 VENV   := .venv
@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/uvmsd sim --scenario reach
+	$(BIN)/uvmsd run --mission demo
 
 lint: $(STAMP)
 	$(BIN)/ruff check uvmsd drivers sim tests
@@ -25,6 +25,10 @@ test: lint
 
 bench: $(STAMP)
 	$(BIN)/uvmsd bench model
+	$(BIN)/uvmsd bench loop --seconds 60
+	$(BIN)/uvmsd bench telemetry
+	$(BIN)/uvmsd bench hil
+	$(BIN)/uvmsd bench closed-loop --readme README.md
 
 clean:
 	rm -rf $(VENV) build *.egg-info
