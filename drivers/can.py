@@ -34,6 +34,8 @@ from uvmsd.errors import ConfigError, DriverError
 log = logging.getLogger(__name__)
 
 ENTER_MOTOR_MODE = bytes([0xFF] * 7 + [0xFC])
+ENTER_RETRY_S = 0.05  # s between enter-motor-mode frames to a joint that has not answered one
+ENTER_ACK_S = 0.2  # s: a reply this soon after an enter frame acknowledges motor mode
 EXIT_MOTOR_MODE = bytes([0xFF] * 7 + [0xFD])
 SET_ZERO = bytes([0xFF] * 7 + [0xFE])
 SPECIAL_FRAMES = (ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, SET_ZERO)
@@ -338,6 +340,8 @@ class CanJoints:
         self.tau = np.zeros(n)
         self.stamp = np.full(n, math.nan)
         self._sent = np.full(n, math.nan)  # monotonic time of the last command per joint
+        self.in_motor_mode = np.zeros(n, dtype=bool)  # answered an enter-motor-mode frame
+        self._enter_sent = np.full(n, -math.inf)  # monotonic time of the last enter frame
         self._msgs = [
             can.Message(arbitration_id=j.node_id, is_extended_id=False, data=bytes(8))
             for j in joints
@@ -345,7 +349,7 @@ class CanJoints:
         self.counters = {
             "commands": 0, "replies": 0, "send_errors": 0, "error_frames": 0, "bus_off": 0,
             "short_frames": 0, "unknown_ids": 0, "unknown_nodes": 0, "foreign_commands": 0,
-            "unanswered": 0, "bus_failures": 0,
+            "unanswered": 0, "bus_failures": 0, "replies_outside_motor_mode": 0,
         }
         self.unanswered = np.zeros(n, dtype=np.int64)  # commands not answered before the next
         self.bus_ok = [True] * len(self._bus_names)
@@ -378,23 +382,28 @@ class CanJoints:
 
     def start(self, wait_s: float = 0.0) -> list[int]:
         """Enter motor mode on every joint and wait up to ``wait_s`` (s) for each to reply;
-        returns the indices of the joints that did not (not real-time)."""
-        t0 = time.monotonic()
-        deadline = t0 + wait_s
-        silent = list(range(self.n))
+        returns the indices of the joints that did not (not real-time). Those keep being asked
+        by :meth:`send_torques` (a node may still be booting) and their state stays hidden
+        (``stamp`` nan: stale to the daemon) until they answer an enter-motor-mode frame."""
+        deadline = time.monotonic() + wait_s
+        self.in_motor_mode[:] = False
         self.active = True
         while True:
-            # (again) to the joints that have not answered: a node may have been booting
-            self._special(ENTER_MOTOR_MODE, silent)
-            resend = time.monotonic() + 0.05
+            self._enter_motor_mode(self._silent())
+            resend = time.monotonic() + ENTER_RETRY_S
             while time.monotonic() < min(resend, deadline):
                 time.sleep(0.005)
-                with self._lock:
-                    silent = [i for i in range(self.n) if not self.stamp[i] >= t0]
-                if not silent:
-                    return silent
+                if not self._silent():
+                    return []
             if time.monotonic() >= deadline:
-                return silent
+                return self._silent()
+
+    def _silent(self) -> list[int]:
+        return [i for i in range(self.n) if not self.in_motor_mode[i]]
+
+    def _enter_motor_mode(self, joints: Sequence[int]) -> None:
+        self._special(ENTER_MOTOR_MODE, joints)
+        self._enter_sent[list(joints)] = time.monotonic()
 
     def stop(self) -> None:
         """Zero torque on every joint, then exit motor mode (the safe action; not real-time)."""
@@ -434,6 +443,10 @@ class CanJoints:
             unanswered |= np.isnan(self.stamp) & ~np.isnan(self._sent)
             self.unanswered += unanswered
             self.counters["unanswered"] += int(unanswered.sum())
+        retry = [i for i in range(self.n)
+                 if not self.in_motor_mode[i] and now - self._enter_sent[i] >= ENTER_RETRY_S]
+        if retry and self.active:
+            self._enter_motor_mode(retry)
         for i in range(self.n):
             msg = self._msgs[i]
             msg.data = bytearray(encode_command(self.ranges[i], 0.0, 0.0, 0.0, 0.0,
@@ -501,6 +514,11 @@ class CanJoints:
             c["unknown_nodes"] += 1
             return
         p, v, t = decode_reply(self.ranges[i], data)
+        if not self.in_motor_mode[i]:
+            if now - self._enter_sent[i] > ENTER_ACK_S:
+                c["replies_outside_motor_mode"] += 1
+                return  # its torque commands are not being applied: keep its state stale
+            self.in_motor_mode[i] = True
         with self._lock:
             self.q[i] = p
             self.qdot[i] = v

@@ -18,6 +18,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drivers.can import (
+    ENTER_ACK_S,
     ENTER_MOTOR_MODE,
     EXIT_MOTOR_MODE,
     SPECIAL_FRAMES,
@@ -184,6 +185,7 @@ def virtual_rig(request):
 
 def test_replies_update_state_and_everything_else_is_counted(virtual_rig):
     cfg, joints, node = virtual_rig
+    joints.start(wait_s=0.0)  # ask for motor mode: a reply soon after acknowledges it
     r = JointRanges.from_config(cfg.joints[2])
     good = encode_reply(r, 3, 0.25, -0.5, 1.5)
     frames = [
@@ -213,7 +215,7 @@ def test_motor_mode_commands_and_silence(virtual_rig):
     got = [node.recv(1.0) for _ in range(12)]  # sent twice: once, then once more after 50 ms
     assert all(m is not None and bytes(m.data) == ENTER_MOTOR_MODE for m in got)
     assert joints.send_torques(np.array([1.0, -2.0, 0, 0, 0, 30.0]))
-    cmds = {m.arbitration_id: m for m in (node.recv(1.0) for _ in range(6))}
+    cmds = {m.arbitration_id: m for m in _frames(node, 6)}
     assert sorted(cmds) == [1, 2, 3, 4, 5, 6]
     r = JointRanges.from_config(cfg.joints[0])
     p, v, kp, kd, t = decode_command(r, bytes(cmds[1].data))
@@ -223,10 +225,47 @@ def test_motor_mode_commands_and_silence(virtual_rig):
     assert joints.counters["unanswered"] == 6  # the first round got no reply
     assert joints.timed_out() == list(range(6))  # silence: stale stamps, timed out
     joints.stop()  # zero torque, then exit motor mode
-    tail = [node.recv(1.0) for _ in range(18)]  # the zeros above, stop's zeros, the exits
+    tail = _frames(node, 18)  # the zeros above, stop's zeros, the exits
     assert all(decode_command(r, bytes(m.data))[4] == pytest.approx(0, abs=0.01)
                for m in tail[6:12])
     assert [bytes(m.data) for m in tail[12:]] == [EXIT_MOTOR_MODE] * 6
+
+
+def test_a_joint_that_never_entered_motor_mode_is_asked_again_and_stays_stale(virtual_rig):
+    """A node that boots late (or missed the enter frame) is asked again at every tick past
+    ENTER_RETRY_S, and until it answers one its replies do not make its state fresh: its
+    torque commands are not being applied."""
+    cfg, joints, node = virtual_rig
+    assert joints.start(wait_s=0.06) == list(range(6))
+    r = JointRanges.from_config(cfg.joints[0])
+    time.sleep(ENTER_ACK_S + 0.05)  # too late to count as an answer to those enter frames
+    node.send(can.Message(arbitration_id=0, is_extended_id=False,
+                          data=encode_reply(r, 1, 0.1, 0.0, 0.0)))
+    assert _wait(lambda: joints.counters["replies_outside_motor_mode"] == 1)
+    stamp = np.zeros(6)
+    joints.copy_state(np.zeros(6), np.zeros(6), np.zeros(6), stamp)
+    assert np.isnan(stamp).all()
+    while node.recv(0.05) is not None:  # drain the start-up frames
+        pass
+    joints.send_torques(np.zeros(6))  # asks every silent joint again
+    again = [m for m in (node.recv(0.5) for _ in range(12)) if m is not None]
+    assert sum(bytes(m.data) == ENTER_MOTOR_MODE for m in again) == 6
+    node.send(can.Message(arbitration_id=0, is_extended_id=False,
+                          data=encode_reply(r, 1, 0.1, 0.0, 0.0)))  # answers in time now
+    assert _wait(lambda: joints.in_motor_mode[0])
+    joints.copy_state(np.zeros(6), np.zeros(6), np.zeros(6), stamp)
+    assert np.isfinite(stamp[0]) and np.isnan(stamp[1:]).all()
+
+
+def _frames(node, k: int) -> list:
+    """The next ``k`` frames the node receives that are not enter-motor-mode retries."""
+    out = []
+    while len(out) < k:
+        m = node.recv(1.0)
+        assert m is not None
+        if bytes(m.data) != ENTER_MOTOR_MODE:
+            out.append(m)
+    return out
 
 
 def test_send_failures_are_counted_not_raised(virtual_rig):
