@@ -35,6 +35,7 @@ from drivers.can import (
     open_bus,
 )
 from sim.canhub import CanHub, parse_send
+from tests.support import wait_for
 from uvmsd.config import load_config
 from uvmsd.errors import ConfigError, DriverError
 
@@ -43,14 +44,6 @@ CFG = load_config(ROOT / "config" / "odin.yaml")
 FIELDS = ("position", "velocity", "kp", "kd", "torque")
 BITS = {"position": 16, "velocity": 12, "kp": 12, "kd": 12, "torque": 12}
 
-
-def _wait(cond, timeout: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.005)
-    return bool(cond())
 
 
 # ---------------------------------------------------------------------------------- codec
@@ -198,7 +191,7 @@ def test_replies_update_state_and_everything_else_is_counted(virtual_rig):
     ]
     for f in frames:
         node.send(f)
-    assert _wait(lambda: joints.counters["bus_off"] == 1)
+    assert wait_for(lambda: joints.counters["bus_off"] == 1)
     q, qd, tau, stamp = (np.zeros(6) for _ in range(4))
     joints.copy_state(q, qd, tau, stamp)
     assert abs(q[2] - 0.25) < 1e-3 and abs(qd[2] + 0.5) < 1e-2 and abs(tau[2] - 1.5) < 0.02
@@ -241,7 +234,7 @@ def test_a_joint_that_never_entered_motor_mode_is_asked_again_and_stays_stale(vi
     time.sleep(ENTER_ACK_S + 0.05)  # too late to count as an answer to those enter frames
     node.send(can.Message(arbitration_id=0, is_extended_id=False,
                           data=encode_reply(r, 1, 0.1, 0.0, 0.0)))
-    assert _wait(lambda: joints.counters["replies_outside_motor_mode"] == 1)
+    assert wait_for(lambda: joints.counters["replies_outside_motor_mode"] == 1)
     stamp = np.zeros(6)
     joints.copy_state(np.zeros(6), np.zeros(6), np.zeros(6), stamp)
     assert np.isnan(stamp).all()
@@ -252,7 +245,7 @@ def test_a_joint_that_never_entered_motor_mode_is_asked_again_and_stays_stale(vi
     assert sum(bytes(m.data) == ENTER_MOTOR_MODE for m in again) == 6
     node.send(can.Message(arbitration_id=0, is_extended_id=False,
                           data=encode_reply(r, 1, 0.1, 0.0, 0.0)))  # answers in time now
-    assert _wait(lambda: joints.in_motor_mode[0])
+    assert wait_for(lambda: joints.in_motor_mode[0])
     joints.copy_state(np.zeros(6), np.zeros(6), np.zeros(6), stamp)
     assert np.isfinite(stamp[0]) and np.isnan(stamp[1:]).all()
 
@@ -316,7 +309,7 @@ def test_hub_forwards_to_every_other_client_on_its_channel():
             raw = socket.create_connection(("127.0.0.1", hub.port))
             raw.recv(64)
             raw.sendall(b"< open can0 >< rawmode >< send zz 1 0 >< bogus >")
-            assert _wait(lambda: hub.malformed >= 2)
+            assert wait_for(lambda: hub.malformed >= 2)
             raw.close()
             assert hub.stats()["frames_in"] == 2
         finally:
@@ -345,7 +338,7 @@ def test_joint_driver_through_the_hub_with_a_node_in_the_same_process():
             try:
                 assert joints.start(wait_s=3.0) == []
                 joints.send_torques(np.ones(6))
-                assert _wait(lambda: joints.counters["replies"] >= 12)
+                assert wait_for(lambda: joints.counters["replies"] >= 12)
             finally:
                 notifier.stop()
         finally:
@@ -377,7 +370,7 @@ def test_joint_driver_on_vcan0():
         r = JointRanges.from_config(cfg.joints[0])
         node.send(can.Message(arbitration_id=0, is_extended_id=False,
                               data=encode_reply(r, 1, 0.5, 0, 0)))
-        assert _wait(lambda: joints.counters["replies"] == 1)
+        assert wait_for(lambda: joints.counters["replies"] == 1)
         joints.send_torques(np.zeros(6))
         assert node.recv(1.0).arbitration_id == 1
     finally:

@@ -12,6 +12,7 @@ import pytest
 
 from drivers.mavlink import MavlinkLink
 from sim.hil_server import counterpart_url
+from tests.support import wait_for
 from uvmsd.backend import Command
 from uvmsd.bench.hil import HIL_CONFIG, HilRig, realtime_loop, true_summary, wait_for_state
 from uvmsd.closedloop import run as lockstep
@@ -20,14 +21,6 @@ from uvmsd.scenario import load_scenario
 
 CFG = load_config(HIL_CONFIG)
 
-
-def _wait(cond, timeout: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.01)
-    return bool(cond())
 
 
 def test_counterpart_urls():
@@ -94,7 +87,7 @@ def test_node_safe_torque_then_silence_gives_stale_stamps_and_link_loss():
         m = backend.read(time.monotonic(), 0.002)
         assert (m.joints.stamp < t_silent + 0.01).all()
         assert m.vehicle.attitude_stamp < t_silent + 0.01
-        assert _wait(lambda: not backend.mavlink.link_ok, 3.0)
+        assert wait_for(lambda: not backend.mavlink.link_ok, 3.0)
         assert backend.stats()["can"]["unanswered"] >= 6
 
 

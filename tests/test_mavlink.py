@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import struct
 import subprocess
 import sys
 import textwrap
@@ -26,6 +25,7 @@ from drivers.mavlink import (
     rpy_from_quaternion,
     wrench_from_axes,
 )
+from tests.support import tlog_records, wait_for
 from uvmsd.backend import Command
 from uvmsd.config import load_config
 
@@ -37,54 +37,17 @@ CFG = load_config(ROOT / "config" / "odin-hil.yaml")
 M = mavutil.mavlink
 
 
-def _wait(cond, timeout: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.005)
-    return bool(cond())
-
 
 def _mav_cfg(**changes):
     return dataclasses.replace(CFG.backend.mavlink, url="udpin:127.0.0.1:0", **changes)
 
 
-def tlog_records(path: Path) -> list[tuple[float, bytes]]:
-    """(time s, raw packet) records of a tlog: 8-byte big-endian microseconds + one packet."""
-    buf = path.read_bytes()
-    out, i = [], 0
-    while i + 10 < len(buf):
-        magic = buf[i + 8]
-        if magic == 0xFD:
-            size = 12 + buf[i + 9] + (13 if buf[i + 10] & 1 else 0)
-        elif magic == 0xFE:
-            size = 8 + buf[i + 9]
-        else:
-            i += 1
-            continue
-        out.append((struct.unpack(">Q", buf[i:i + 8])[0] * 1e-6, buf[i + 8:i + 8 + size]))
-        i += 8 + size
-    return out
-
-
 REPLAY = textwrap.dedent("""
-    import socket, struct, sys, time
+    import socket, sys, time
+    from tests.support import tlog_records
     path, start, stop, port, speed = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), \\
         int(sys.argv[4]), float(sys.argv[5])
-    buf = open(path, "rb").read()
-    recs, i = [], 0
-    while i + 10 < len(buf):
-        magic = buf[i + 8]
-        if magic == 0xFD:
-            size = 12 + buf[i + 9] + (13 if buf[i + 10] & 1 else 0)
-        elif magic == 0xFE:
-            size = 8 + buf[i + 9]
-        else:
-            i += 1
-            continue
-        recs.append((struct.unpack(">Q", buf[i:i + 8])[0] * 1e-6, buf[i + 8:i + 8 + size]))
-        i += 8 + size
+    recs = tlog_records(path)
     recs = recs[start:stop]
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     t_log0, t0 = recs[0][0], time.monotonic()
@@ -130,11 +93,12 @@ def test_replayed_ardusub_log(log, start, stop):
     try:
         replay = subprocess.run(
             [sys.executable, "-c", REPLAY, str(path), str(start), str(stop),
-             str(link.local_port), "20"], timeout=60, check=True)
+             str(link.local_port), "20"], timeout=60, check=True,
+            cwd=Path(__file__).resolve().parents[1])  # `tests.support` importable
         assert replay.returncode == 0
         last_att, last_pos = expected["ATTITUDE"], expected.get("LOCAL_POSITION_NED")
         pos_ms = -math.inf if last_pos is None else last_pos.time_boot_ms
-        assert _wait(lambda: link.attitude_time >= last_att.time_boot_ms * 1e-3
+        assert wait_for(lambda: link.attitude_time >= last_att.time_boot_ms * 1e-3
                      and link.position_time >= pos_ms * 1e-3, 10.0)
         time.sleep(0.1)  # let the last datagrams drain
         eta, nu = np.zeros(6), np.zeros(6)
@@ -206,9 +170,9 @@ def test_frames_quaternion_odometry_and_rotation(rig):
     link, ap = rig
     ap.heartbeat()
     ap.conn.mav.attitude_send(ap.ms, 0.1, -0.2, math.pi / 2, 0.01, 0.02, 0.03)
-    assert _wait(lambda: link.attitude_time > -math.inf)
+    assert wait_for(lambda: link.attitude_time > -math.inf)
     ap.conn.mav.local_position_ned_send(ap.ms, 1.0, 2.0, 3.0, 1.0, 0.0, 0.0)  # north
-    assert _wait(lambda: link.position_time > -math.inf)
+    assert wait_for(lambda: link.position_time > -math.inf)
     eta, nu = np.zeros(6), np.zeros(6)
     link.copy_state(eta, nu)
     np.testing.assert_allclose(nu[:3], rotation_rpy(0.1, -0.2, math.pi / 2).T @ [1, 0, 0],
@@ -217,7 +181,7 @@ def test_frames_quaternion_odometry_and_rotation(rig):
     np.testing.assert_allclose(rpy_from_quaternion(*q), (0.3, 0.1, -1.0), atol=1e-12)
     t = ap.ms + 1000  # far enough in time not to be an implausible jump
     ap.conn.mav.attitude_quaternion_send(t, *q, 0.0, 0.0, 0.5)
-    assert _wait(lambda: link.attitude_time >= t * 1e-3)
+    assert wait_for(lambda: link.attitude_time >= t * 1e-3)
     link.copy_state(eta, nu)
     np.testing.assert_allclose(eta[3:], (0.3, 0.1, -1.0), atol=1e-6)
     nan21 = [math.nan] * 21
@@ -225,13 +189,13 @@ def test_frames_quaternion_odometry_and_rotation(rig):
     ap.conn.mav.odometry_send(usec, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD, 5, 6, 7,
                               quaternion_from_rpy(0, 0, 0.5), 0.2, 0.1, 0.0, 0, 0, 0.1,
                               nan21, nan21)
-    assert _wait(lambda: link.position_time >= usec * 1e-6)
+    assert wait_for(lambda: link.position_time >= usec * 1e-6)
     link.copy_state(eta, nu)
     np.testing.assert_allclose(eta, [5, 6, 7, 0, 0, 0.5], atol=1e-6)
     np.testing.assert_allclose(nu, [0.2, 0.1, 0, 0, 0, 0.1], atol=1e-6)  # body, as sent
     ap.conn.mav.odometry_send(usec + 1000, M.MAV_FRAME_BODY_FRD, M.MAV_FRAME_BODY_FRD, 0, 0, 0,
                               (1, 0, 0, 0), 0, 0, 0, 0, 0, 0, nan21, nan21)
-    assert _wait(lambda: link.counters["unsupported_frames"] == 1)
+    assert wait_for(lambda: link.counters["unsupported_frames"] == 1)
 
 
 def test_nan_wrong_sysid_out_of_order_and_jumps_are_dropped(rig):
@@ -242,7 +206,7 @@ def test_nan_wrong_sysid_out_of_order_and_jumps_are_dropped(rig):
         t = ap.ms + 1000
         ap.conn.mav.attitude_send(t, 0.1, 0.1, 0.1, 0, 0, 0)
         ap.conn.mav.local_position_ned_send(t, 1, 1, 1, 0, 0, 0)
-        assert _wait(lambda: link.position_time > -math.inf and link.attitude_time > -math.inf)
+        assert wait_for(lambda: link.position_time > -math.inf and link.attitude_time > -math.inf)
         ap.conn.mav.attitude_send(t + 20, math.nan, 0, 0, 0, 0, 0)
         ap.conn.mav.attitude_send(t + 20, 0.1, 0.1, 0.1, 99.0, 0, 0)  # 99 rad/s
         ap.conn.mav.attitude_send(t - 500, 0.2, 0.2, 0.2, 0, 0, 0)  # older than the newest
@@ -250,7 +214,7 @@ def test_nan_wrong_sysid_out_of_order_and_jumps_are_dropped(rig):
         camera.conn.mav.attitude_send(t + 40, 1.0, 1.0, 1.0, 0, 0, 0)
         ap.conn.mav.local_position_ned_send(t + 100, 100, 1, 1, 0, 0, 0)  # 99 m in 0.1 s
         ap.conn.mav.attitude_send(t + 200, 0.15, 0.1, 0.1, 0, 0, 0)  # a good one, last
-        assert _wait(lambda: link.attitude_time >= (t + 200) * 1e-3)
+        assert wait_for(lambda: link.attitude_time >= (t + 200) * 1e-3)
         eta, nu = np.zeros(6), np.zeros(6)
         link.copy_state(eta, nu)
         np.testing.assert_allclose(eta, [1, 1, 1, 0.15, 0.1, 0.1], atol=1e-6)
@@ -260,7 +224,7 @@ def test_nan_wrong_sysid_out_of_order_and_jumps_are_dropped(rig):
                     1, 1, 1, 1, 1, 1)
         for k in range(5):  # a jump that persists is an estimator reset: accepted
             ap.conn.mav.local_position_ned_send(t + 300 + 100 * k, 100, 1, 1, 0, 0, 0)
-        assert _wait(lambda: link.counters["jump_resets"] == 1)
+        assert wait_for(lambda: link.counters["jump_resets"] == 1)
         link.copy_state(eta, nu)
         assert eta[0] == 100
     finally:
@@ -273,26 +237,26 @@ def test_heartbeat_interval_requests_link_loss_and_recovery(rig):
     ap.heartbeat()
     hb = ap.recv("HEARTBEAT")
     assert hb is not None and hb.type == M.MAV_TYPE_ONBOARD_CONTROLLER
-    assert _wait(lambda: link.link_ok)
+    assert wait_for(lambda: link.link_ok)
     for _ in range(2):  # ATTITUDE, then LOCAL_POSITION_NED: one at a time, each acknowledged
         cmd = ap.recv("COMMAND_LONG")
         assert cmd.command == M.MAV_CMD_SET_MESSAGE_INTERVAL
         ap.conn.mav.command_ack_send(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAV_RESULT_ACCEPTED)
-    assert _wait(lambda: link.stats()["intervals"] == {"ATTITUDE": "accepted",
+    assert wait_for(lambda: link.stats()["intervals"] == {"ATTITUDE": "accepted",
                                                         "LOCAL_POSITION_NED": "accepted"})
     t = ap.ms
     ap.conn.mav.attitude_send(t, 0, 0, 0, 0, 0, 0)
-    assert _wait(lambda: link.attitude_time >= t * 1e-3)
+    assert wait_for(lambda: link.attitude_time >= t * 1e-3)
     eta, nu = np.zeros(6), np.zeros(6)
     stamp0, _ = link.copy_state(eta, nu)
     # silence: the link is lost after link_timeout_s, the stamps stop (the daemon degrades)
-    assert _wait(lambda: not link.link_ok, 3.0)
+    assert wait_for(lambda: not link.link_ok, 3.0)
     assert link.counters["link_losses"] == 1
     assert link.copy_state(eta, nu)[0] == stamp0 and time.monotonic() - stamp0 > 0.4
     # recovery: heartbeat and data again, the rates are requested again
     ap.heartbeat()
     ap.conn.mav.attitude_send(ap.ms, 0, 0, 0.2, 0, 0, 0)
-    assert _wait(lambda: link.link_ok and link.copy_state(eta, nu)[0] > stamp0)
+    assert wait_for(lambda: link.link_ok and link.copy_state(eta, nu)[0] > stamp0)
     assert ap.recv("COMMAND_LONG") is not None
 
 
@@ -310,7 +274,7 @@ def test_manual_control_scaling_round_trip():
 def test_manual_control_only_when_the_vehicle_controller_is_on(rig):
     link, ap = rig
     ap.heartbeat()
-    assert _wait(lambda: link.link_ok)
+    assert wait_for(lambda: link.link_ok)
     can_cfg = dataclasses.replace(
         CFG.backend.can, startup_timeout_s=0.0,
         buses=(dataclasses.replace(CFG.backend.can.buses[0], interface="virtual",

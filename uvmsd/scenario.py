@@ -13,9 +13,9 @@ from typing import Literal
 
 import numpy as np
 
-from .config.engine import Issue, Section, array, param, parse_yaml, section
-from .errors import ConfigError
-from .trajectory import Hold, Move, Periodic, Trajectory, _exp_so3
+from .config.engine import Issue, Section, array, load_named, param, section, shipped_names
+from .control.linalg import so3_exp
+from .trajectory import Hold, Move, Periodic, Trajectory
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "config" / "scenarios"
 _PLANES = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}
@@ -91,20 +91,12 @@ class Scenario(Section):
 
 def scenario_names() -> list[str]:
     """The scenarios shipped in ``config/scenarios``."""
-    return sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml"))
+    return shipped_names(SCENARIO_DIR)
 
 
 def load_scenario(name_or_path: str) -> Scenario:
     """A shipped scenario by name, or a scenario file by path."""
-    path = Path(name_or_path)
-    if not path.suffix:
-        path = SCENARIO_DIR / f"{name_or_path}.yaml"
-    if not path.exists():
-        known = ", ".join(scenario_names())
-        raise ConfigError([f"{path}: no such scenario (shipped: {known})"])
-    scenario = parse_yaml(Scenario, path.read_text(), str(path))
-    object.__setattr__(scenario, "name", path.stem)
-    return scenario
+    return load_named(Scenario, SCENARIO_DIR, name_or_path, "scenario")
 
 
 def trajectory(ref: Reference, p0: np.ndarray, R0: np.ndarray) -> Trajectory:
@@ -112,7 +104,7 @@ def trajectory(ref: Reference, p0: np.ndarray, R0: np.ndarray) -> Trajectory:
     if ref.kind == "hold":
         return Hold(p0.copy(), R0.copy())
     if ref.kind == "move":
-        R1 = _exp_so3(np.asarray(ref.rotation)) @ R0
+        R1 = so3_exp(np.asarray(ref.rotation)) @ R0
         return Move(p0.copy(), R0.copy(), p0 + ref.offset, R1, ref.start, ref.duration)
     axes = np.eye(3)
     i, j = _PLANES[ref.plane]

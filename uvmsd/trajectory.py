@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .control.linalg import so3_exp, so3_log
 from .control.types import ToolReference
 
 
@@ -27,29 +28,6 @@ def min_jerk(tau: float) -> tuple[float, float, float]:
         30.0 * t2 * (1.0 - 2.0 * tau + t2),
         60.0 * tau * (1.0 - 3.0 * tau + 2.0 * t2),
     )
-
-
-def _exp_so3(phi: np.ndarray) -> np.ndarray:
-    angle = float(np.linalg.norm(phi))
-    if angle < 1e-12:
-        return np.eye(3)
-    k = phi / angle
-    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K)
-
-
-def log_so3(R: np.ndarray) -> np.ndarray:
-    """Rotation vector ``phi`` with ``exp(phi^) = R`` (rad)."""
-    c = max(-1.0, min(1.0, 0.5 * (np.trace(R) - 1.0)))
-    angle = math.acos(c)
-    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if angle < 1e-9:
-        return 0.5 * v
-    if math.pi - angle < 1e-6:  # near pi: axis from the symmetric part
-        axis = np.sqrt(np.maximum((np.diag(R) + 1.0) / 2.0, 0.0))
-        axis *= np.where(v >= 0.0, 1.0, -1.0)
-        return angle * axis / max(np.linalg.norm(axis), 1e-12)
-    return angle / (2.0 * math.sin(angle)) * v
 
 
 @dataclass(frozen=True)
@@ -69,7 +47,7 @@ class Move:
         """The shortest move that stays within the linear/angular speed and acceleration limits
         (peak speed of a min-jerk profile = 1.875 d/T, peak acceleration = 5.77 d/T^2)."""
         d = float(np.linalg.norm(np.asarray(p1) - np.asarray(p0)))
-        angle = float(np.linalg.norm(log_so3(np.asarray(R0).T @ np.asarray(R1))))
+        angle = float(np.linalg.norm(so3_log(np.asarray(R0).T @ np.asarray(R1))))
         duration = max(
             1.875 * d / v_max, math.sqrt(5.7735 * d / a_max), 1.875 * angle / w_max, 1e-3
         )
@@ -83,8 +61,8 @@ class Move:
         out.p[:] = self.p0 + s * dp
         out.v[:] = ds * dp
         out.a[:] = dds * dp
-        phi = log_so3(self.R0.T @ self.R1)
-        out.R[:] = self.R0 @ _exp_so3(s * phi)
+        phi = so3_log(self.R0.T @ self.R1)
+        out.R[:] = self.R0 @ so3_exp(s * phi)
         axis_world = self.R0 @ phi
         out.w[:] = ds * axis_world
         out.alpha[:] = dds * axis_world

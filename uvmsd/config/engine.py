@@ -17,6 +17,7 @@ import functools
 import math
 import types
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any, Literal, NamedTuple, TypeVar, Union, get_args, get_origin, get_type_hints
 
 import numpy as np
@@ -117,6 +118,25 @@ def array(
 
 
 # ---------------------------------------------------------------- parsing
+
+
+def shipped_names(folder: Path) -> list[str]:
+    """The stems of the YAML files shipped in ``folder`` (scenarios, missions)."""
+    return sorted(p.stem for p in folder.glob("*.yaml"))
+
+
+def load_named(cls: type[T], folder: Path, name_or_path: str, what: str) -> T:
+    """Parse section ``cls`` from a file shipped in ``folder`` by name, or from a path; its
+    ``name`` field (not a YAML key) becomes the file's stem."""
+    path = Path(name_or_path)
+    if not path.suffix:
+        path = folder / f"{name_or_path}.yaml"
+    if not path.exists():
+        known = ", ".join(shipped_names(folder)) or "none"
+        raise ConfigError([f"{path}: no such {what} (shipped: {known})"])
+    value = parse_yaml(cls, path.read_text(), str(path))
+    object.__setattr__(value, "name", path.stem)
+    return value
 
 
 def parse_yaml(cls: type[T], text: str, filename: str) -> T:

@@ -89,6 +89,16 @@ def so3_log(R: np.ndarray) -> np.ndarray:
     return axis * theta
 
 
+def so3_exp(phi: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a rotation vector ``phi`` (rad): the SO(3) exp map (Rodrigues)."""
+    angle = float(np.linalg.norm(phi))
+    if angle < 1e-12:
+        return np.eye(3)
+    k = np.asarray(phi, dtype=float) / angle
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K)
+
+
 def orientation_error(R_d: np.ndarray, R: np.ndarray) -> np.ndarray:
     """Tool orientation error on SO(3), inertial (NED) axes, rad: ``e_R = log(R_d R^T)``.
 

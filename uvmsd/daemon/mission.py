@@ -26,12 +26,12 @@ from typing import Literal, Protocol
 
 import numpy as np
 
-from ..config.engine import Issue, Section, array, param, parse_yaml, section
+from ..config.engine import Issue, Section, array, load_named, param, section, shipped_names
 from ..config.loop import MotionLimits
+from ..control.linalg import so3_exp
 from ..control.types import ToolReference
-from ..errors import ConfigError
 from ..scenario import Initial
-from ..trajectory import Hold, Move, _exp_so3
+from ..trajectory import Hold, Move
 
 MISSION_DIR = Path(__file__).resolve().parents[2] / "config" / "missions"
 
@@ -71,20 +71,12 @@ class Mission(Section):
 
 def mission_names() -> list[str]:
     """The missions shipped in ``config/missions``."""
-    return sorted(p.stem for p in MISSION_DIR.glob("*.yaml"))
+    return shipped_names(MISSION_DIR)
 
 
 def load_mission(name_or_path: str) -> Mission:
     """A shipped mission by name, or a mission file by path."""
-    path = Path(name_or_path)
-    if not path.suffix:
-        path = MISSION_DIR / f"{name_or_path}.yaml"
-    if not path.exists():
-        known = ", ".join(mission_names()) or "none"
-        raise ConfigError([f"{path}: no such mission (shipped: {known})"])
-    mission = parse_yaml(Mission, path.read_text(), str(path))
-    object.__setattr__(mission, "name", path.stem)
-    return mission
+    return load_named(Mission, MISSION_DIR, name_or_path, "mission")
 
 
 class Sequence:
@@ -134,7 +126,7 @@ def _pass(mission: Mission, p0: np.ndarray, R0: np.ndarray, p: np.ndarray, R: np
             t += step.duration
             continue
         p1 = p0 + step.offset
-        R1 = _exp_so3(np.asarray(step.rotation)) @ R0
+        R1 = so3_exp(np.asarray(step.rotation)) @ R0
         move = Move.limited(p, R, p1, R1, t, limits.max_speed, limits.max_acceleration,
                             limits.max_angular_speed)
         if move.duration < step.duration:
