@@ -132,7 +132,7 @@ class HilServer:
         self._rng = np.random.default_rng(options.seed)
         n = len(self.nodes)
         self._lock = threading.Lock()
-        self._q = np.zeros(n)
+        self._q = np.array(self.backend.q0, float)  # replies before the first plant step too
         self._qdot = np.zeros(n)
         self._tau = np.zeros(n)
         self._tau_cmd = np.zeros(n)
