@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from ..backend import Backend, Command
+from ..closedloop import scenario_settings
 from ..control import make_controller
 from ..control.estimator import VehicleEstimator
 from ..control.types import ToolReference
@@ -182,14 +183,7 @@ def realtime_loop(cfg: Any, backend: Backend, scenario: Scenario, duration: floa
     ``on_tick(i, t_after_write, backend)`` runs after each write (measurements).
     """
     model = build_model(cfg.plant)
-    settings = cfg.control
-    changes: dict[str, Any] = {}
-    if controller is not None:
-        changes["controller"] = controller
-    if scenario.vehicle_gain is not None:
-        changes["K_v"] = tuple(float(k) for k in scenario.vehicle_gain)
-    if changes:
-        settings = dataclasses.replace(settings, **changes)
+    settings = scenario_settings(cfg, scenario, controller)
     law = make_controller(settings.controller, model, settings)
     estimator = VehicleEstimator.from_settings(settings)
     data = ModelData(model)
