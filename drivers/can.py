@@ -401,9 +401,10 @@ class CanJoints:
     def _silent(self) -> list[int]:
         return [i for i in range(self.n) if not self.in_motor_mode[i]]
 
-    def _enter_motor_mode(self, joints: Sequence[int]) -> None:
-        self._special(ENTER_MOTOR_MODE, joints)
+    def _enter_motor_mode(self, joints: Sequence[int]) -> bool:
+        ok = self._special(ENTER_MOTOR_MODE, joints)
         self._enter_sent[list(joints)] = time.monotonic()
+        return ok
 
     def stop(self) -> None:
         """Zero torque on every joint, then exit motor mode (the safe action; not real-time)."""
@@ -426,15 +427,18 @@ class CanJoints:
                     log.warning("CAN shutdown: %s", e)
         self.buses = []
 
-    def _special(self, data: bytes, joints: Sequence[int] | None = None) -> None:
+    def _special(self, data: bytes, joints: Sequence[int] | None = None) -> bool:
+        ok = True
         for i in range(self.n) if joints is None else joints:
-            self._send(self._bus_of[i], can.Message(
+            ok &= self._send(self._bus_of[i], can.Message(
                 arbitration_id=self.cfg.joints[i].node_id, is_extended_id=False, data=data))
+        return ok
 
     # ------------------------------------------------------------------ real-time path
 
     def send_torques(self, tau: np.ndarray) -> bool:
-        """One MIT command per joint: ``kp = kd = 0``, torque feed-forward ``tau`` (N m).
+        """One MIT command per joint in motor mode: ``kp = kd = 0``, torque feed-forward
+        ``tau`` (N m); the others are asked to enter motor mode again (every ENTER_RETRY_S).
         Real-time: never raises; False when any frame could not be sent."""
         now = time.monotonic()
         ok = True
@@ -446,14 +450,18 @@ class CanJoints:
         retry = [i for i in range(self.n)
                  if not self.in_motor_mode[i] and now - self._enter_sent[i] >= ENTER_RETRY_S]
         if retry and self.active:
-            self._enter_motor_mode(retry)
+            ok &= self._enter_motor_mode(retry)
         for i in range(self.n):
+            if not self.in_motor_mode[i]:
+                # no torque to a joint that has not acknowledged motor mode: a node replies to
+                # every frame, so only then does a reply prove that the enter frame arrived
+                continue
             msg = self._msgs[i]
             msg.data = bytearray(encode_command(self.ranges[i], 0.0, 0.0, 0.0, 0.0,
                                                 float(tau[i])))
             ok &= self._send(self._bus_of[i], msg)
-        self._sent[:] = now
-        self.counters["commands"] += self.n
+        self._sent[self.in_motor_mode] = now
+        self.counters["commands"] += int(self.in_motor_mode.sum())
         return ok
 
     def _send(self, bus_index: int, msg: can.Message) -> bool:

@@ -207,6 +207,14 @@ def test_motor_mode_commands_and_silence(virtual_rig):
     assert silent == list(range(6))  # nobody answers
     got = [node.recv(1.0) for _ in range(12)]  # sent twice: once, then once more after 50 ms
     assert all(m is not None and bytes(m.data) == ENTER_MOTOR_MODE for m in got)
+    assert joints.send_torques(np.zeros(6))  # nothing to joints not in motor mode
+    assert joints.counters["commands"] == 0
+    for cfg_joint in cfg.joints:  # the nodes come up and answer an enter frame
+        joints._enter_motor_mode([cfg_joint.node_id - 1])
+        node.send(can.Message(arbitration_id=0, is_extended_id=False, data=encode_reply(
+            JointRanges.from_config(cfg_joint), cfg_joint.node_id, 0.0, 0.0, 0.0)))
+    assert wait_for(lambda: joints.in_motor_mode.all())
+    time.sleep(0.06)  # past reply_timeout_s: the acknowledgements are old by the check below
     assert joints.send_torques(np.array([1.0, -2.0, 0, 0, 0, 30.0]))
     cmds = {m.arbitration_id: m for m in _frames(node, 6)}
     assert sorted(cmds) == [1, 2, 3, 4, 5, 6]
@@ -240,12 +248,14 @@ def test_a_joint_that_never_entered_motor_mode_is_asked_again_and_stays_stale(vi
     assert np.isnan(stamp).all()
     while node.recv(0.05) is not None:  # drain the start-up frames
         pass
-    joints.send_torques(np.zeros(6))  # asks every silent joint again
-    again = [m for m in (node.recv(0.5) for _ in range(12)) if m is not None]
-    assert sum(bytes(m.data) == ENTER_MOTOR_MODE for m in again) == 6
+    joints.send_torques(np.zeros(6))  # asks every silent joint again, commands none
     node.send(can.Message(arbitration_id=0, is_extended_id=False,
                           data=encode_reply(r, 1, 0.1, 0.0, 0.0)))  # answers in time now
     assert wait_for(lambda: joints.in_motor_mode[0])
+    again = []
+    while (m := node.recv(0.2)) is not None:
+        again.append(bytes(m.data))
+    assert again == [ENTER_MOTOR_MODE] * 6
     joints.copy_state(np.zeros(6), np.zeros(6), np.zeros(6), stamp)
     assert np.isfinite(stamp[0]) and np.isnan(stamp[1:]).all()
 
@@ -263,6 +273,7 @@ def _frames(node, k: int) -> list:
 
 def test_send_failures_are_counted_not_raised(virtual_rig):
     _, joints, _ = virtual_rig
+    joints.in_motor_mode[:] = True  # as after start() with every node answering
     for bus in joints.buses:
         bus.shutdown()
     assert joints.send_torques(np.zeros(6)) is False
