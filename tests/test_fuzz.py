@@ -372,10 +372,8 @@ def test_random_bytes_through_the_parser_are_counted(stream: bytes, chunk: int) 
 
 # ---------------------------------------------------------------------------------- commands
 
-# JSON integers are kept below 2**1000 on purpose: a larger one (in p or duration) makes
-# CommandGate.check raise OverflowError from CommandGate._target's float conversion instead of
-# CommandRejected -- a known bug, reported, not covered here until it is fixed
-json_numbers = st.one_of(st.integers(-(2**1000), 2**1000), any_float,
+# JSON integers well beyond float range (rejected as "number out of range") included
+json_numbers = st.one_of(st.integers(-(2**1100), 2**1100), any_float,
                          st.sampled_from([1e308, -1e308, 1e-320, 0.0]))
 json_leaf = st.one_of(st.none(), st.booleans(), json_numbers, st.text(max_size=8),
                       st.sampled_from(["hold", "track", "stop", "p", "R", "duration", "id"]))
@@ -419,7 +417,7 @@ def target_commands(draw: Any) -> dict[str, Any]:
         value["duration"] = draw(st.one_of(st.floats(0, 150), number, json_values))
     if _sometimes(draw, 4):
         value["R"][draw(st.integers(0, 2))][draw(st.integers(0, 2))] += draw(
-            st.one_of(st.floats(-1e-3, 1e-3), number))
+            st.one_of(st.floats(-1e-3, 1e-3), any_float))  # float + float: no int overflow
     if _sometimes(draw, 6):
         value["R"] = draw(st.one_of(json_values, st.lists(st.lists(number, max_size=4),
                                                           max_size=4)))
@@ -581,3 +579,27 @@ def test_random_yaml_documents_raise_only_config_error(doc: Any) -> None:
 def test_nested_yaml_within_pyyaml_depth(depth: int) -> None:
     _parse("vehicle: " + "[" * depth + "]" * depth)
     _parse("vehicle: " + "{a: " * depth + "1" + "}" * depth)
+
+
+# ---------------------------------------------------------------- examples the fuzzing found
+
+
+def test_deeply_nested_json_is_rejected_not_raised() -> None:
+    gate = CommandGate(CMD_CFG)
+    for kind in ("target", "mode"):
+        with pytest.raises(CommandRejected, match="nested too deep"):
+            gate.check(kind, b"[" * 1000 + b"]" * 1000, None, 0.0)
+
+
+def test_json_integer_beyond_float_range_is_rejected_not_raised() -> None:
+    gate = CommandGate(CMD_CFG)
+    body = '{"p": [1' + "0" * 400 + ', 0, 0], "R": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], '
+    body += '"duration": 1}'
+    with pytest.raises(CommandRejected, match="out of range"):
+        gate.check("target", body.encode(), None, 0.0)
+
+
+def test_deeply_nested_yaml_is_a_config_error() -> None:
+    with pytest.raises(ConfigError) as info:
+        parse_config("vehicle: " + "[" * 500 + "]" * 500, "fuzz.yaml")
+    assert info.value.problems == ["fuzz.yaml:1: expected valid YAML, found nesting too deep"]

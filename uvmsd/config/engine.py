@@ -144,6 +144,8 @@ def parse_yaml(cls: type[T], text: str, filename: str) -> T:
     ctx = _Ctx(filename)
     try:
         root = yaml.compose(text, Loader=yaml.SafeLoader)
+    except RecursionError:
+        raise ConfigError([f"{filename}:1: expected valid YAML, found nesting too deep"]) from None
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None) or getattr(e, "context_mark", None)
         if mark is not None:

@@ -40,6 +40,8 @@ def parse_payload(payload: bytes) -> Any:
         return json.loads(payload.decode("utf-8"), parse_constant=_no_constants)
     except (UnicodeDecodeError, ValueError) as exc:
         raise CommandRejected(f"payload is not JSON: {exc}") from None
+    except RecursionError:  # e.g. 2 KB of nested brackets
+        raise CommandRejected("payload is not JSON: nested too deep") from None
 
 
 class CommandGate:
@@ -78,9 +80,12 @@ class CommandGate:
         return command, command_id
 
     def _target(self, value: dict, vehicle_xyz: np.ndarray | None, command_id: Any) -> dict:
-        p = np.array(value["p"], float)
-        R = np.array(value["R"], float)
-        duration = float(value["duration"])
+        try:
+            p = np.array(value["p"], float)
+            R = np.array(value["R"], float)
+            duration = float(value["duration"])
+        except OverflowError:  # a JSON integer beyond float range, e.g. 10**400
+            raise CommandRejected("number out of range", command_id) from None
         cfg = self.cfg
         if not (np.isfinite(p).all() and np.isfinite(R).all() and np.isfinite(duration)):
             raise CommandRejected("non-finite number", command_id)
