@@ -32,10 +32,9 @@ import numpy as np
 
 from ..backend import Backend, Command
 from ..closedloop import scenario_settings
-from ..control import make_controller
-from ..control.estimator import VehicleEstimator
 from ..control.types import ToolReference
-from ..model import ModelData, build_model, configuration, evaluate
+from ..daemon.step import ControlStep
+from ..model import build_model
 from ..scenario import Scenario, load_scenario, trajectory
 
 NAME = "hil"
@@ -183,18 +182,12 @@ def realtime_loop(cfg: Any, backend: Backend, scenario: Scenario, duration: floa
     ``on_tick(i, t_after_write, backend)`` runs after each write (measurements).
     """
     model = build_model(cfg.plant)
-    settings = scenario_settings(cfg, scenario, controller)
-    law = make_controller(settings.controller, model, settings)
-    estimator = VehicleEstimator.from_settings(settings)
-    data = ModelData(model)
+    step = ControlStep(model, scenario_settings(cfg, scenario, controller))
     period = 1.0 / cfg.loop.fast_rate_hz
     slow_every = cfg.loop.slow_every
     ticks = int(round(duration / period))
-    qpin = np.zeros(model.nq)
-    mu = np.zeros(model.nv)
     ref = ToolReference()
     errors = np.zeros(ticks)
-    q_ddot = tau_v = None
     overruns = 0
     path = None
     t0 = time.monotonic()
@@ -202,23 +195,13 @@ def realtime_loop(cfg: Any, backend: Backend, scenario: Scenario, duration: floa
     for i in range(ticks):
         t = time.monotonic() - t0
         meas = backend.read(t, period)
-        j = meas.joints
-        est = estimator.update(t, meas.vehicle, j.q, j.qdot, t - float(np.min(j.stamp)),
-                               data if i else None, q_ddot, tau_v)
-        configuration(est.eta, est.q, out=qpin)
-        mu[:6] = est.nu
-        mu[6:] = est.qdot
-        evaluate(model, data, qpin, mu)
+        est = step.state(t, meas, t - float(np.min(meas.joints.stamp)))
+        data = step.evaluate(est)
         if path is None:
             path = trajectory(scenario.reference, data.p_e.copy(), data.R_e.copy())
-            path.sample(0.0, ref)
-            law.reset(est, ref)
-        if i % slow_every == 0:
-            law.update_slow(t, est, data)
         path.sample(t, ref)
-        out = law.update_fast(t, est, ref, data)
+        out = step.control(t, est, ref, slow=i % slow_every == 0)
         backend.write(t, period, Command(out.tau_m, out.tau_v))
-        q_ddot, tau_v = out.u, out.tau_v
         errors[i] = float(np.linalg.norm(data.p_e - ref.p))
         if on_tick is not None:
             on_tick(i, time.monotonic(), backend)
@@ -232,7 +215,7 @@ def realtime_loop(cfg: Any, backend: Backend, scenario: Scenario, duration: floa
     return {
         "ee_rms_error_m": float(np.sqrt(np.mean(errors**2))),
         "ee_final_error_m": float(np.mean(last)),
-        "ticks": ticks, "overruns": overruns, "faults": law.fault_count,
+        "ticks": ticks, "overruns": overruns, "faults": step.law.fault_count,
         "t0": t0, "path": path,
     }
 
