@@ -105,6 +105,7 @@ class HardwareBackend(Backend):
             att, pos = self.mavlink.copy_state(v.eta, v.nu)
             v.attitude_stamp = att + offset
             v.position_stamp = pos + offset
+            v.resets = self.mavlink.resets
             self.joints.copy_state(j.q, j.qdot, j.tau, j.stamp)
             j.stamp += offset
         return Measurements(float(t), v, j)
@@ -125,5 +126,5 @@ class HardwareBackend(Backend):
     # ------------------------------------------------------------------ status (not RT)
 
     def stats(self) -> dict[str, Any]:
-        """Driver counters: ``{"mavlink": {...}, "can": {...}}``."""
+        """Driver counters: ``{"mavlink": {...}, "can": {...}}`` (not real-time)."""
         return {"mavlink": self.mavlink.stats(), "can": self.joints.stats()}

@@ -12,17 +12,29 @@ positive. Torque control is ``kp = kd = 0`` with the torque feed-forward.
 
 :class:`CanJoints` owns the buses of ``backend.can``: it sends one command per joint per fast
 tick from the control thread (:meth:`CanJoints.send_torques`, real-time) and takes replies on a
-``can.Notifier`` thread into latest-value arrays that :meth:`CanJoints.copy_state` copies.
+receive thread per bus into latest-value arrays that :meth:`CanJoints.copy_state` copies.
+
+Faults it rides out (the simulated nodes of ``sim.hil_server`` too):
+
+- a bus that fails (a send raises, a receive raises, or a socketcand server goes away, which
+  python-can's client does not report: its receive returns nothing at once, forever) is closed
+  and re-opened by :class:`BusLink` from a background thread every ``RECONNECT_S`` until it
+  works; meanwhile sends on it fail fast and are counted, never raised or waited for;
+- a joint that answers none of its commands for ``MOTOR_MODE_LOST_S`` may have rebooted
+  limp, so it is taken out of motor mode and asked to enter it again (the joints of a
+  re-opened bus too): until it acknowledges it gets no torque and its state stays stale.
 """
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import logging
 import math
 import socket
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -38,6 +50,8 @@ ENTER_RETRY_S = 0.05  # s between enter-motor-mode frames to a joint that has no
 ENTER_ACK_S = 0.2  # s: a reply this soon after an enter frame acknowledges motor mode
 EXIT_MOTOR_MODE = bytes([0xFF] * 7 + [0xFD])
 SET_ZERO = bytes([0xFF] * 7 + [0xFE])
+MOTOR_MODE_LOST_S = 0.25  # s of unanswered commands after which a joint may be limp
+RECONNECT_S = 0.5  # s between attempts to re-open a failed bus
 SPECIAL_FRAMES = (ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, SET_ZERO)
 
 COMMAND_BITS = {"position": 16, "velocity": 12, "kp": 12, "kd": 12, "torque": 12}
@@ -256,20 +270,54 @@ def dbc_text(can_cfg: Any) -> str:
 
 class _QuietSocketcand(logging.Filter):
     """python-can's socketcand client logs a warning whenever a TCP read ends inside a frame
-    (normal at thousands of frames/s): keep those out of the daemon's log."""
+    (normal at thousands of frames/s), and a whole traceback when the server resets the
+    connection (which :class:`BusLink` handles and logs in one line): keep those out of the
+    daemon's log."""
 
     def filter(self, record: logging.LogRecord) -> bool:
-        return "incomplete message" not in record.getMessage()
+        text = record.getMessage()
+        return "incomplete message" not in text and "Failed to receive" not in text
 
 
 _SOCKETCAND_LOG = logging.getLogger("can.interfaces.socketcand.socketcand")
 _SOCKETCAND_LOG.addFilter(_QuietSocketcand())
 
 
+_SEND_TIMEOUT_S = 0.005  # s a socketcand send may wait for TCP buffer space before it fails
+_CONNECT_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def _socketcand_connect(timeout_s: float) -> Iterator[list[socket.socket]]:
+    """For the socketcand ``can.Bus`` made inside: ONE connect attempt, it and the handshake
+    bounded by ``timeout_s``, and the sockets handed out. python-can's client retries a refused
+    connect in a busy loop for 10 s (a server that accepted our probe and then went away spins
+    a core and floods the log) and blocks on its socket without a timeout."""
+    from can.interfaces.socketcand import socketcand as client
+
+    sockets: list[socket.socket] = []
+
+    def connect(sock: socket.socket, host: str, port: int) -> None:
+        sock.settimeout(timeout_s)
+        sock.connect((host, port))
+        sockets.append(sock)
+
+    with _CONNECT_LOCK:
+        original = getattr(client, "connect_to_server", None)
+        if original is not None:
+            client.connect_to_server = connect
+        try:
+            yield sockets
+        finally:
+            if original is not None:
+                client.connect_to_server = original
+
+
 def open_bus(bus_cfg: Any, connect_timeout_s: float = 2.0) -> can.BusABC:
     """A python-can bus for one ``backend.can.buses`` entry (not real-time). A socketcand
-    server that does not accept a TCP connection within ``connect_timeout_s`` raises
-    DriverError (python-can itself would retry for 10 s)."""
+    server that does not accept a TCP connection and greet within ``connect_timeout_s`` raises
+    DriverError (python-can itself would retry for 10 s); a send to it that finds its TCP
+    buffer full for ``_SEND_TIMEOUT_S`` fails (the server stalled) instead of blocking."""
     kind = bus_cfg.interface
     try:
         if kind == "socketcand":
@@ -280,8 +328,12 @@ def open_bus(bus_cfg: Any, connect_timeout_s: float = 2.0) -> can.BusABC:
                     f"CAN bus {bus_cfg.name!r}: no socketcand server at "
                     f"{bus_cfg.host}:{bus_cfg.port} ({e})"
                 ) from None
-            return can.Bus(interface="socketcand", channel=bus_cfg.channel, host=bus_cfg.host,
-                           port=bus_cfg.port, tcp_tune=True)
+            with _socketcand_connect(connect_timeout_s) as sockets:
+                bus = can.Bus(interface="socketcand", channel=bus_cfg.channel,
+                              host=bus_cfg.host, port=bus_cfg.port, tcp_tune=True)
+            for sock in sockets:
+                sock.settimeout(_SEND_TIMEOUT_S)  # its receives wait in select, not here
+            return bus
         if kind == "virtual":
             return can.Bus(interface="virtual", channel=bus_cfg.channel, receive_own_messages=False)
         return can.Bus(interface="socketcan", channel=bus_cfg.channel)
@@ -289,30 +341,221 @@ def open_bus(bus_cfg: Any, connect_timeout_s: float = 2.0) -> can.BusABC:
         raise DriverError(f"CAN bus {bus_cfg.name!r} ({kind} {bus_cfg.channel}): {e}") from e
 
 
-class _ReplyListener(can.Listener):
-    """Notifier callback of one bus: decodes replies into the driver's arrays."""
+_POLL_S = 0.02  # s a receive thread blocks in recv: how soon it notices a stop
+_SPIN_CPU = 0.1  # an empty recv that kept its thread this busy (CPU / wall time) was a spin ...
+_SPINS = 3  # ... and this many in a row mean the socketcand server closed the connection
 
-    def __init__(self, owner: CanJoints, bus_index: int):
-        self._owner = owner
-        self._bus = bus_index
 
-    def on_message_received(self, msg: can.Message) -> None:
-        self._owner._on_frame(self._bus, msg, time.monotonic())
+class BusLink:
+    """One python-can bus with its receive thread, re-opened when it fails (not real-time,
+    except :meth:`send`).
 
-    def on_error(self, exc: Exception) -> None:
-        self._owner._on_bus_error(self._bus, exc)
+    ``opener()`` opens the bus (``None``: the ``bus`` handed in is never re-opened nor shut
+    down here); ``on_frame(msg)`` runs on the receive thread for every frame. A failure (a send
+    or receive raising, or a socketcand server gone: python-can's client then returns nothing
+    from ``recv`` at once, forever, which shows as a receive thread busy for ``_SPINS`` empty
+    polls) marks the link down, so sends fail fast. The link's supervisor thread, started with
+    it, then logs it, calls ``on_failure(exc)``, stops the receive thread (so it does not spin),
+    shuts the bus down and calls ``opener`` at once and then every ``retry_s`` until it works,
+    calls ``on_reconnect()`` and only then takes the new bus into use. ``failures`` and
+    ``reconnects`` count both. The thread that detects a failure (the control thread, when a
+    send fails) starts no thread: a SCHED_FIFO thread's children would inherit its policy.
+    """
+
+    def __init__(self, name: str, opener: Callable[[], can.BusABC] | None,
+                 on_frame: Callable[[can.Message], None], bus: can.BusABC | None = None,
+                 on_failure: Callable[[Exception], None] | None = None,
+                 on_reconnect: Callable[[], None] | None = None, retry_s: float = RECONNECT_S):
+        self.name = name
+        self._opener = opener
+        self._on_frame = on_frame
+        self._on_failure = on_failure
+        self._on_reconnect = on_reconnect
+        self.retry_s = retry_s
+        self.bus: can.BusABC | None = None
+        self.ok = False  # open and not failed: sends go out
+        self.failures = 0
+        self.reconnects = 0
+        self.handler_errors = 0
+        # guards bus/ok/_failed; held only for one send, one shutdown or a flag change
+        self._lock = threading.Lock()
+        self._closed = threading.Event()
+        self._wake = threading.Event()  # a failure to handle, or close()
+        self._failed: tuple[can.BusABC, Exception] | None = None
+        self._reader: threading.Thread | None = None
+        self._reader_stop = threading.Event()
+        if bus is None:
+            if opener is None:
+                raise ValueError(f"CAN bus {name!r}: neither a bus nor a way to open one")
+            bus = opener()
+        self._live(bus)
+        self._supervisor = threading.Thread(target=self._supervise, daemon=True,
+                                            name=f"can-link-{name}")
+        self._supervisor.start()
+
+    def send(self, msg: can.Message) -> bool:
+        """Send ``msg`` now (real-time): False, never an exception, when the link is down or
+        the send fails (which takes the link down)."""
+        with self._lock:
+            if not self.ok:
+                return False
+            bus = self.bus
+            try:
+                bus.send(msg, timeout=0.0)
+                return True
+            except (can.CanError, OSError, ValueError) as e:
+                # without its traceback: no frame cycle left for a disabled gc to collect
+                error = e.with_traceback(None)
+        self._fail(bus, error)
+        return False
+
+    def close(self) -> None:
+        """Stop the threads and shut the bus down (only one this link opened; safe twice)."""
+        self._closed.set()
+        self._wake.set()
+        if self._supervisor is not threading.current_thread():
+            self._supervisor.join(timeout=2.0)
+        with self._lock:
+            bus, self.ok = self.bus, False
+        self._retire(bus)
+
+    # ------------------------------------------------------------------ internals
+
+    def _live(self, bus: can.BusABC) -> None:
+        stop = threading.Event()
+        reader = threading.Thread(target=self._read, args=(bus, stop), daemon=True,
+                                  name=f"can-rx-{self.name}")
+        with self._lock:
+            if self._closed.is_set():  # closed while re-opening: give the new bus up
+                if self._opener is not None:
+                    with contextlib.suppress(Exception):
+                        bus.shutdown()
+                return
+            self.bus, self.ok = bus, True
+            self._reader, self._reader_stop = reader, stop
+            reader.start()  # under the lock: close() never sees it unstarted
+
+    def _read(self, bus: can.BusABC, stop: threading.Event) -> None:
+        spins = 0
+        while not stop.is_set():
+            t0, cpu0 = time.monotonic(), time.thread_time()
+            try:
+                msg = bus.recv(_POLL_S)
+            except Exception as e:  # noqa: BLE001 - any failure of the bus: re-open it
+                if not stop.is_set():
+                    self._fail(bus, e)
+                return
+            if msg is not None:
+                spins = 0
+                try:
+                    self._on_frame(msg)
+                except Exception:  # noqa: BLE001 - a bad frame must not end the receiving
+                    self.handler_errors += 1
+                    if self.handler_errors == 1:
+                        log.exception("CAN bus %s: frame handler failed", self.name)
+                continue
+            busy = (time.thread_time() - cpu0) / max(time.monotonic() - t0, 1e-9)
+            spins = spins + 1 if busy > _SPIN_CPU else 0
+            if spins >= _SPINS:
+                self._fail(bus, ConnectionError("the socketcand server closed the connection"))
+                return
+
+    def _fail(self, bus: can.BusABC, exc: Exception) -> None:
+        """Take the link down (any thread, real-time: no thread, no logging here)."""
+        with self._lock:
+            if bus is not self.bus or not self.ok or self._closed.is_set():
+                return  # already being handled, or a bus of the past
+            self.ok = False
+            self.failures += 1
+            self._failed = (bus, exc)
+        self._wake.set()
+
+    def _supervise(self) -> None:
+        while True:
+            self._wake.wait()
+            if self._closed.is_set():
+                return
+            self._wake.clear()
+            with self._lock:
+                failed, self._failed = self._failed, None
+            if failed is None:
+                continue
+            bus, exc = failed
+            # python-can puts a whole traceback into some messages: its first line says it
+            log.error("CAN bus %s failed: %s", self.name, (str(exc).splitlines() or [""])[0])
+            if self._on_failure is not None:
+                self._on_failure(exc)
+            self._retire(bus)
+            if self._opener is not None:
+                self._reopen()
+
+    def _retire(self, bus: can.BusABC | None) -> None:
+        """Stop the receive thread of ``bus``, then shut the bus down (one this link opened).
+        A spinning recv also returns within its ``_POLL_S``, and a bus shut down under a
+        receiving thread makes python-can log an error."""
+        self._reader_stop.set()
+        reader = self._reader
+        if reader is not None and reader is not threading.current_thread():
+            reader.join(timeout=1.0)
+        if bus is not None and self._opener is not None:
+            with self._lock, contextlib.suppress(Exception):  # no send is using it
+                bus.shutdown()
+
+    def _reopen(self) -> None:
+        delay = 0.0
+        while not self._closed.wait(delay):
+            delay = self.retry_s
+            try:
+                new = self._opener()
+            except Exception as e:  # noqa: BLE001 - not there yet: try again later
+                log.debug("CAN bus %s: re-open failed: %s", self.name, e)
+                continue
+            self.reconnects += 1
+            if self._on_reconnect is not None:
+                self._on_reconnect()
+            self._live(new)
+            log.warning("CAN bus %s re-opened", self.name)
+            return
+
+
+def open_links(bus_cfgs: Sequence[Any], given: Sequence[can.BusABC] | None,
+               on_frame: Callable[[int, can.Message], None],
+               on_failure: Callable[[int, Exception], None] | None = None,
+               on_reconnect: Callable[[int], None] | None = None) -> list[BusLink]:
+    """A started :class:`BusLink` per ``backend.can.buses`` entry (``on_*`` get the bus
+    index), on the ``given`` open buses instead when there are some (never re-opened). Raises
+    DriverError, with every link opened so far closed, when a bus cannot be opened."""
+    links: list[BusLink] = []
+    try:
+        for i, b in enumerate(bus_cfgs):
+            links.append(BusLink(
+                b.name, None if given is not None else functools.partial(open_bus, b),
+                functools.partial(on_frame, i), given[i] if given is not None else None,
+                on_failure and functools.partial(on_failure, i),
+                on_reconnect and functools.partial(on_reconnect, i)))
+    except DriverError:
+        for link in links:
+            link.close()
+        raise
+    return links
 
 
 class CanJoints:
     """The MIT-mode joint nodes of ``backend.can`` (one per manipulator link, same order).
 
-    ``open()`` opens the buses and starts the Notifier; ``start()`` enters motor mode;
-    ``send_torques`` (real-time) sends one torque command per joint; ``stop()`` sends zero
-    torque and exits motor mode; ``close()`` stops everything (safe twice). ``buses`` may hand
-    in already open buses (tests) instead of opening those of the config.
+    ``open()`` opens the buses (one :class:`BusLink` each: receive thread, re-opened when it
+    fails); ``start()`` enters motor mode; ``send_torques`` (real-time) sends one torque
+    command per joint; ``stop()`` sends zero torque and exits motor mode; ``close()`` stops
+    everything (safe twice). ``buses`` may hand in already open buses (tests) instead of
+    opening those of the config (those are not re-opened when they fail).
 
     Latest state per joint (``copy_state``): ``q`` (rad), ``qdot`` (rad/s), ``tau`` (N m),
-    ``stamp`` (s, ``time.monotonic()`` of the reply; ``nan`` = never). Counters in ``stats()``.
+    ``stamp`` (s, ``time.monotonic()`` of the reply; ``nan`` = never). Counters in ``stats()``,
+    among them ``bus_failures`` and ``reconnects`` (per bus failure and re-open) and
+    ``motor_mode_lost`` (joints whose commands went unanswered for ``MOTOR_MODE_LOST_S``,
+    asked to enter motor mode
+    again; the joints of a re-opened bus are too, uncounted). While a bus is down its sends
+    fail fast (``send_errors``).
     """
 
     def __init__(self, can_cfg: Any, buses: Sequence[can.BusABC] | None = None,
@@ -331,8 +574,7 @@ class CanJoints:
         self._joint_of = {(self._bus_of[i], j.node_id): i for i, j in enumerate(joints)}
         self._reply_id = int(can_cfg.reply_id)
         self._given = list(buses) if buses is not None else None
-        self.buses: list[can.BusABC] = []
-        self._notifiers: list[can.Notifier] = []
+        self._links: list[BusLink] = []
         self._node_ids = frozenset(j.node_id for j in joints)
         self._lock = threading.Lock()
         self.q = np.zeros(n)
@@ -340,6 +582,8 @@ class CanJoints:
         self.tau = np.zeros(n)
         self.stamp = np.full(n, math.nan)
         self._sent = np.full(n, math.nan)  # monotonic time of the last command per joint
+        # ... and of the first command since its last reply (nan: none is waiting for one)
+        self._asked = np.full(n, math.nan)
         self.in_motor_mode = np.zeros(n, dtype=bool)  # answered an enter-motor-mode frame
         self._enter_sent = np.full(n, -math.inf)  # monotonic time of the last enter frame
         self._msgs = [
@@ -349,36 +593,33 @@ class CanJoints:
         self.counters = {
             "commands": 0, "replies": 0, "send_errors": 0, "error_frames": 0, "bus_off": 0,
             "short_frames": 0, "unknown_ids": 0, "unknown_nodes": 0, "foreign_commands": 0,
-            "unanswered": 0, "bus_failures": 0, "replies_outside_motor_mode": 0,
+            "unanswered": 0, "bus_failures": 0, "reconnects": 0, "motor_mode_lost": 0,
+            "replies_outside_motor_mode": 0,
         }
         self.unanswered = np.zeros(n, dtype=np.int64)  # commands not answered before the next
-        self.bus_ok = [True] * len(self._bus_names)
         self.active = False
+
+    @property
+    def buses(self) -> list[can.BusABC]:
+        """The python-can buses in use now (empty before :meth:`open` and after :meth:`close`;
+        a re-opened bus replaces the failed one)."""
+        return [link.bus for link in self._links]
+
+    @property
+    def bus_ok(self) -> list[bool]:
+        """Per bus: open and not failed (False while being re-opened)."""
+        return [link.ok for link in self._links] or [False] * len(self._bus_names)
 
     # ------------------------------------------------------------------ lifecycle (not RT)
 
     def open(self) -> None:
-        """Open the buses and start receiving."""
-        if self.buses:
+        """Open the buses and start receiving (DriverError when a bus cannot be opened)."""
+        if self._links:
             return
-        if self._given is not None:
-            self.buses = list(self._given)
-        else:
-            opened: list[can.BusABC] = []
-            try:
-                for b in self.cfg.buses:
-                    opened.append(open_bus(b))
-            except DriverError:
-                for bus in opened:
-                    bus.shutdown()
-                raise
-            self.buses = opened
-        # one Notifier (thread) per bus: a Notifier's listeners do not learn which bus a
-        # frame came from
-        self._notifiers = [
-            can.Notifier(bus, [_ReplyListener(self, i)], timeout=0.1)
-            for i, bus in enumerate(self.buses)
-        ]
+        self._links = open_links(
+            self.cfg.buses, self._given,
+            lambda i, msg: self._on_frame(i, msg, time.monotonic()),
+            self._on_bus_error, self._on_reconnect)
 
     def start(self, wait_s: float = 0.0) -> list[int]:
         """Enter motor mode on every joint and wait up to ``wait_s`` (s) for each to reply;
@@ -416,16 +657,9 @@ class CanJoints:
 
     def close(self) -> None:
         """Stop receiving and shut the buses down (safe twice)."""
-        for notifier in self._notifiers:
-            notifier.stop(timeout=1.0)
-        self._notifiers = []
-        if self._given is None:
-            for bus in self.buses:
-                try:
-                    bus.shutdown()
-                except (can.CanError, OSError) as e:
-                    log.warning("CAN shutdown: %s", e)
-        self.buses = []
+        for link in self._links:
+            link.close()
+        self._links = []
 
     def _special(self, data: bytes, joints: Sequence[int] | None = None) -> bool:
         ok = True
@@ -439,7 +673,10 @@ class CanJoints:
     def send_torques(self, tau: np.ndarray) -> bool:
         """One MIT command per joint in motor mode: ``kp = kd = 0``, torque feed-forward
         ``tau`` (N m); the others are asked to enter motor mode again (every ENTER_RETRY_S).
-        Real-time: never raises; False when any frame could not be sent."""
+        A joint that has answered none of its commands for MOTOR_MODE_LOST_S is taken out of
+        motor mode first (silence while nothing is sent is no sign of a reboot).
+        Real-time: never raises nor waits for a failed bus; False when any frame could not be
+        sent."""
         now = time.monotonic()
         ok = True
         with self._lock:
@@ -447,12 +684,21 @@ class CanJoints:
             unanswered |= np.isnan(self.stamp) & ~np.isnan(self._sent)
             self.unanswered += unanswered
             self.counters["unanswered"] += int(unanswered.sum())
+            # a node that rebooted is limp and silent until asked again; under the lock, as
+            # an acknowledgement sets in_motor_mode and stamp together
+            lost = self.in_motor_mode & (now - self._asked >= MOTOR_MODE_LOST_S)  # nan: False
+            if lost.any():
+                self.in_motor_mode[lost] = False
+                self._asked[lost] = math.nan
+                self.counters["motor_mode_lost"] += int(lost.sum())
+            moving = self.in_motor_mode.copy()  # one view of the modes for the whole tick
+            np.fmin(self._asked, now, out=self._asked, where=moving)  # fmin(nan, now) = now
         retry = [i for i in range(self.n)
-                 if not self.in_motor_mode[i] and now - self._enter_sent[i] >= ENTER_RETRY_S]
+                 if not moving[i] and now - self._enter_sent[i] >= ENTER_RETRY_S]
         if retry and self.active:
             ok &= self._enter_motor_mode(retry)
         for i in range(self.n):
-            if not self.in_motor_mode[i]:
+            if not moving[i]:
                 # no torque to a joint that has not acknowledged motor mode: a node replies to
                 # every frame, so only then does a reply prove that the enter frame arrived
                 continue
@@ -460,20 +706,15 @@ class CanJoints:
             msg.data = bytearray(encode_command(self.ranges[i], 0.0, 0.0, 0.0, 0.0,
                                                 float(tau[i])))
             ok &= self._send(self._bus_of[i], msg)
-        self._sent[self.in_motor_mode] = now
-        self.counters["commands"] += int(self.in_motor_mode.sum())
+        self._sent[moving] = now
+        self.counters["commands"] += int(moving.sum())
         return ok
 
     def _send(self, bus_index: int, msg: can.Message) -> bool:
-        if not self.buses or not self.bus_ok[bus_index]:
-            self.counters["send_errors"] += 1
-            return False
-        try:
-            self.buses[bus_index].send(msg, timeout=0.0)
+        if self._links and self._links[bus_index].send(msg):
             return True
-        except (can.CanError, OSError, ValueError):
-            self.counters["send_errors"] += 1
-            return False
+        self.counters["send_errors"] += 1
+        return False
 
     def copy_state(self, q: np.ndarray, qdot: np.ndarray, tau: np.ndarray,
                    stamp: np.ndarray) -> None:
@@ -522,19 +763,30 @@ class CanJoints:
             c["unknown_nodes"] += 1
             return
         p, v, t = decode_reply(self.ranges[i], data)
-        if not self.in_motor_mode[i]:
-            if now - self._enter_sent[i] > ENTER_ACK_S:
-                c["replies_outside_motor_mode"] += 1
-                return  # its torque commands are not being applied: keep its state stale
-            self.in_motor_mode[i] = True
+        if not self.in_motor_mode[i] and now - self._enter_sent[i] > ENTER_ACK_S:
+            c["replies_outside_motor_mode"] += 1
+            return  # its torque commands are not being applied: keep its state stale
         with self._lock:
             self.q[i] = p
             self.qdot[i] = v
             self.tau[i] = t
             self.stamp[i] = now
+            self.in_motor_mode[i] = True
+            self._asked[i] = math.nan
         c["replies"] += 1
 
     def _on_bus_error(self, bus_index: int, exc: Exception) -> None:
-        self.bus_ok[bus_index] = False
+        # its joints keep their mode until re-opened (or silent for MOTOR_MODE_LOST_S)
         self.counters["bus_failures"] += 1
-        log.error("CAN bus %s failed: %s", self._bus_names[bus_index], exc)
+
+    def _on_reconnect(self, bus_index: int) -> None:
+        # the nodes may have lost power or their command timeout passed: ask them again
+        self.counters["reconnects"] += 1
+        self._forget_motor_mode(bus_index)
+
+    def _forget_motor_mode(self, bus_index: int) -> None:
+        on_bus = np.array(self._bus_of) == bus_index
+        with self._lock:
+            self.in_motor_mode[on_bus] = False
+            self._asked[on_bus] = math.nan
+            self._enter_sent[on_bus] = -math.inf  # the next tick asks at once

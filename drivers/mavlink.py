@@ -12,7 +12,9 @@
   velocity is NED and is rotated into the body frame with the latest attitude;
 - drops and counts non-finite, out-of-range and implausibly jumping values, messages older
   than the newest of their stream (out of order), BAD_DATA and undecodable frames (never
-  fatal);
+  fatal); counts the discontinuities of the vehicle's estimate it lets through (a jump that
+  persists: ``jump_resets``; the autopilot's clock stepping back, ``reboots``, or running
+  ahead of ours, ``clock_jumps``), which :attr:`resets` sums for the daemon;
 - sends our HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER) at 1 Hz, requests message rates with
   MAV_CMD_SET_MESSAGE_INTERVAL one at a time until each is acknowledged (again after a link
   loss), and declares the link lost after ``link_timeout_s`` without the autopilot's HEARTBEAT.
@@ -56,6 +58,7 @@ JUMP_ATTITUDE = 0.5  # rad beyond MAX_RATE * dt between two attitude messages
 JUMP_ACCEPT_AFTER = 5  # consecutive jumps = a reset of the estimator: accepted
 DEPTH_FALLBACK_AFTER = 1.0  # s: depth this much newer than the position gives z
 REBOOT_BACKSTEP = 5.0  # s: the autopilot's boot time going back by more = a reboot
+REBOOT_AFTER = 5  # consecutive messages older than their streams = a reboot too
 HEARTBEAT_PERIOD = 1.0  # s
 INTERVAL_RETRY = 0.5  # s between SET_MESSAGE_INTERVAL attempts
 INTERVAL_TRIES = 5
@@ -203,6 +206,8 @@ class MavlinkLink:
         self.depth = math.nan
         self.depth_stamp = math.nan
         self._depth_time = -math.inf
+        self._clock_ref = (-math.inf, -math.inf)  # newest autopilot time (s) and its arrival
+        self._backsteps = 0  # consecutive messages older than their stream
         self._jumps = {"attitude": 0, "position": 0}
         self.last_heartbeat = math.nan
         self.link_ok = False
@@ -211,6 +216,7 @@ class MavlinkLink:
             "messages": 0, "bad_data": 0, "decode_errors": 0, "other_systems": 0,
             "other_components": 0, "rejected_nonfinite": 0, "rejected_range": 0,
             "rejected_jump": 0, "jump_resets": 0, "out_of_order": 0, "reboots": 0,
+            "clock_jumps": 0,
             "unsupported_frames": 0, "link_losses": 0, "manual_control_sent": 0,
             "heartbeats_sent": 0,
         }
@@ -261,6 +267,12 @@ class MavlinkLink:
             with contextlib.suppress(OSError):
                 self._conn.close()
             self._conn = None
+
+    @property
+    def resets(self) -> int:
+        """Discontinuities of the vehicle's estimate let through so far (see the module)."""
+        c = self.counters
+        return c["jump_resets"] + c["reboots"] + c["clock_jumps"]
 
     def stats(self) -> dict[str, Any]:
         """Counters, link state, heartbeat age (s) and the rate requests' outcomes."""
@@ -410,19 +422,34 @@ class MavlinkLink:
 
     # --- state messages
 
-    def _stream_time(self, remote: float, last: float) -> bool:
-        """Ordering check of a stream; False = out of order (dropped). A large step back is
-        an autopilot reboot: the clock and the streams restart."""
-        if remote >= last:
-            return True
-        if last - remote > REBOOT_BACKSTEP:
-            self.counters["reboots"] += 1
-            self._clock.reset()
-            with self._lock:
-                self.attitude_time = self.position_time = self._depth_time = -math.inf
-            return True
-        self.counters["out_of_order"] += 1
-        return False
+    def _stream_time(self, remote: float, last: float, now: float) -> bool:
+        """Ordering check of a stream at local arrival ``now``; False = out of order (dropped).
+        The autopilot's clock stepping back by more than REBOOT_BACKSTEP, or REBOOT_AFTER
+        messages in a row older than their streams (an autopilot that ran for less than
+        REBOOT_BACKSTEP before it restarted), is a reboot; running ahead of ours by
+        REBOOT_BACKSTEP is another clock (a restarted autopilot that booted earlier, another
+        source): either way the clock and the streams restart."""
+        ref_remote, ref_arrival = self._clock_ref
+        if remote - ref_remote > now - ref_arrival + REBOOT_BACKSTEP:  # -inf ref: never
+            self._restart_clock("clock_jumps")
+        elif remote < last:
+            self._backsteps += 1
+            if last - remote <= REBOOT_BACKSTEP and self._backsteps < REBOOT_AFTER:
+                self.counters["out_of_order"] += 1
+                return False
+            self._restart_clock("reboots")
+        self._backsteps = 0
+        if remote >= self._clock_ref[0]:
+            self._clock_ref = (remote, now)
+        return True
+
+    def _restart_clock(self, why: str) -> None:
+        self.counters[why] += 1
+        self._backsteps = 0
+        self._clock.reset()
+        self._clock_ref = (-math.inf, -math.inf)
+        with self._lock:
+            self.attitude_time = self.position_time = self._depth_time = -math.inf
 
     def _jump(self, stream: str, implausible: bool) -> bool:
         """True when the value is to be rejected as an implausible jump."""
@@ -448,7 +475,7 @@ class MavlinkLink:
                 or abs(yaw) > 2 * math.pi + 0.01 or max(abs(v) for v in rates) > MAX_RATE):
             c["rejected_range"] += 1
             return
-        if not self._stream_time(remote, self.attitude_time):
+        if not self._stream_time(remote, self.attitude_time, now):
             return
         dt = remote - self.attitude_time
         if math.isfinite(dt) and self._jump(
@@ -477,7 +504,7 @@ class MavlinkLink:
                 or math.sqrt(sum(x * x for x in v)) > MAX_SPEED):
             c["rejected_range"] += 1
             return
-        if not self._stream_time(remote, self.position_time):
+        if not self._stream_time(remote, self.position_time, now):
             return
         dt = remote - self.position_time
         if math.isfinite(dt):
@@ -533,7 +560,7 @@ class MavlinkLink:
         if not DEPTH_RANGE[0] <= depth <= DEPTH_RANGE[1]:
             self.counters["rejected_range"] += 1
             return
-        if not self._stream_time(remote, self._depth_time):
+        if not self._stream_time(remote, self._depth_time, now):
             return
         stamp = self._clock.stamp(remote, now)
         with self._lock:

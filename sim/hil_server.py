@@ -10,7 +10,12 @@ SimBackend to the wall clock, applies each joint's MIT law to the latest command
 messages that are due. Until a node has entered motor mode (``FF..FC``), after it exits
 (``FF..FD``) and when its commands stop for ``joint_timeout_s``, its torque is zero (the
 drive's safe state). Every command, special or not, is answered at once with the node's
-position, velocity and torque (``reply_id``, byte 0 = node id).
+position, velocity and torque (``reply_id``, byte 0 = node id). Each node records the largest
+|torque feed-forward| it decoded (:attr:`HilServer.max_abs_tau_ff`) and the largest |torque|
+its drive applied (:attr:`HilServer.max_abs_tau`), for fault tests that check torque limits. A
+CAN bus that fails (a canhub restarted) is re-opened every 0.5 s by
+:class:`drivers.can.BusLink` (``counters``: ``bus_failures``, ``reconnects``); the nodes keep
+their mode meanwhile, and their command timeout makes them safe.
 
 The autopilot (system/component = ``backend.mavlink.target_*``) sends HEARTBEAT (1 Hz, a
 submarine), ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED (NED velocity) and ODOMETRY
@@ -40,10 +45,11 @@ from drivers.can import (
     ENTER_MOTOR_MODE,
     EXIT_MOTOR_MODE,
     SET_ZERO,
+    BusLink,
     JointRanges,
     decode_command,
     encode_reply,
-    open_bus,
+    open_links,
 )
 from drivers.mavlink import mavutil, quaternion_from_rpy, rotation_rpy, wrench_from_axes
 from uvmsd.backend import Command
@@ -105,6 +111,7 @@ class _Node:
         self.command = (0.0, 0.0, 0.0, 0.0, 0.0)  # p_des, v_des, kp, kd, tau_ff
         self.last_command = -math.inf
         self.zero = 0.0  # position offset set by SET_ZERO (rad)
+        self.max_abs_tau_ff = 0.0  # N m, the largest |feed-forward| of a decoded command
 
 
 class HilServer:
@@ -123,8 +130,7 @@ class HilServer:
         self._node_of = {(n.bus, n.node_id): i for i, n in enumerate(self.nodes)}
         self._reply_id = can_cfg.reply_id
         self._given = buses
-        self.buses: list[can.BusABC] = []
-        self._notifiers: list[can.Notifier] = []
+        self._links: list[BusLink] = []
         mav = cfg.backend.mavlink
         self.max_wrench = np.asarray(mav.max_wrench, float)
         self.rates = {**DEFAULT_RATES, **options.rates_hz}
@@ -136,6 +142,7 @@ class HilServer:
         self._qdot = np.zeros(n)
         self._tau = np.zeros(n)
         self._tau_cmd = np.zeros(n)
+        self._max_abs_tau = np.zeros(n)
         self._tau_v: np.ndarray | None = None
         self._stop = threading.Event()
         self._conn: Any = None
@@ -144,7 +151,25 @@ class HilServer:
         self.trace: dict[str, list] = {"t": [], "p_e": []}  # monotonic s, NED m
         self.counters = {"commands": 0, "specials": 0, "malformed": 0, "replies": 0,
                          "reply_errors": 0, "manual_control": 0, "interval_requests": 0,
-                         "overruns": 0, "mavlink_sent": 0}
+                         "overruns": 0, "mavlink_sent": 0, "bus_failures": 0,
+                         "reconnects": 0}
+
+    @property
+    def buses(self) -> list[can.BusABC]:
+        """The python-can buses in use now (a re-opened bus replaces the failed one)."""
+        return [link.bus for link in self._links]
+
+    @property
+    def max_abs_tau_ff(self) -> list[float]:
+        """Per node, the largest |torque feed-forward| of the commands it decoded (N m)."""
+        with self._lock:
+            return [node.max_abs_tau_ff for node in self.nodes]
+
+    @property
+    def max_abs_tau(self) -> list[float]:
+        """Per node, the largest |torque| its drive applied (N m, after saturation)."""
+        with self._lock:
+            return self._max_abs_tau.tolist()
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -154,10 +179,8 @@ class HilServer:
         self._conn = mavutil.mavlink_connection(
             self.options.mavlink_url, source_system=mav.target_system,
             source_component=mav.target_component, dialect="ardupilotmega")
-        self.buses = (list(self._given) if self._given is not None
-                      else [open_bus(b) for b in self.cfg.backend.can.buses])
-        self._notifiers = [can.Notifier(bus, [_NodeListener(self, i)], timeout=0.1)
-                           for i, bus in enumerate(self.buses)]
+        self._links = open_links(self.cfg.backend.can.buses, self._given, self._on_frame,
+                                 self._on_bus_failure, self._on_reconnect)
         self.backend.activate()
         time.sleep(0.1)  # a socketcand hub delivers to a new client only after a short grace
         self.boot = time.monotonic()
@@ -172,16 +195,12 @@ class HilServer:
     def close(self) -> None:
         """Stop the threads, close buses and connection (safe twice)."""
         self._stop.set()
-        for notifier in self._notifiers:
-            notifier.stop(timeout=1.0)
-        self._notifiers = []
+        for link in self._links:
+            link.close()
+        self._links = []
         if getattr(self, "_mav_thread", None) is not None:
             self._mav_thread.join(timeout=2.0)
             self._mav_thread = None
-        if self._given is None:
-            for bus in self.buses:
-                bus.shutdown()
-        self.buses = []
         if self._conn is not None:
             self._conn.close()
             self._conn = None
@@ -245,6 +264,7 @@ class HilServer:
             self._q[:] = j.q
             self._qdot[:] = j.qdot
             self._tau[:] = self.backend.actuators.tau
+            np.maximum(self._max_abs_tau, np.abs(self._tau), out=self._max_abs_tau)
 
     def _stream(self, now: float, due: dict[str, float]) -> None:
         for name, t_due in due.items():
@@ -366,25 +386,19 @@ class HilServer:
             else:
                 node.command = decode_command(node.ranges, data)
                 node.last_command = now
+                node.max_abs_tau_ff = max(node.max_abs_tau_ff, abs(node.command[4]))
                 self.counters["commands"] += 1
             reply = encode_reply(node.ranges, node.node_id, self._q[i] - node.zero,
                                  self._qdot[i], self._tau[i])
-        try:
-            self.buses[bus].send(can.Message(arbitration_id=self._reply_id,
-                                             is_extended_id=False, data=reply))
+        links = self._links  # empty until open_links returns: its receiving starts before
+        if bus < len(links) and links[bus].send(can.Message(
+                arbitration_id=self._reply_id, is_extended_id=False, data=reply)):
             self.counters["replies"] += 1
-        except (can.CanError, OSError):
+        else:
             self.counters["reply_errors"] += 1
 
+    def _on_bus_failure(self, bus: int, exc: Exception) -> None:
+        self.counters["bus_failures"] += 1  # BusLink logs it and re-opens the bus
 
-class _NodeListener(can.Listener):
-    def __init__(self, server: HilServer, bus: int):
-        self._server = server
-        self._bus = bus
-
-    def on_message_received(self, msg: can.Message) -> None:
-        self._server._on_frame(self._bus, msg)
-
-    def on_error(self, exc: Exception) -> None:
-        log.error("CAN bus %d failed: %s", self._bus, exc)
-        self._server.stop()
+    def _on_reconnect(self, bus: int) -> None:
+        self.counters["reconnects"] += 1

@@ -20,10 +20,13 @@ from hypothesis import strategies as st
 from drivers.can import (
     ENTER_ACK_S,
     ENTER_MOTOR_MODE,
+    ENTER_RETRY_S,
     EXIT_MOTOR_MODE,
+    MOTOR_MODE_LOST_S,
     SPECIAL_FRAMES,
     CanJoints,
     JointRanges,
+    _socketcand_connect,
     bus_loads,
     check_bus_load,
     dbc_text,
@@ -280,6 +283,55 @@ def test_send_failures_are_counted_not_raised(virtual_rig):
     assert joints.counters["send_errors"] >= 6
 
 
+def test_a_failed_bus_is_reopened_and_its_joints_asked_to_enter_motor_mode(virtual_rig):
+    _, joints, node = virtual_rig
+    joints.start(wait_s=0.0)
+    joints.in_motor_mode[:] = True  # as if every node had answered
+    while node.recv(0.05) is not None:  # the start-up enter frames
+        pass
+    joints.buses[0].shutdown()  # the bus fails under the driver
+    assert joints.send_torques(np.zeros(6)) is False
+    assert wait_for(lambda: joints.counters["reconnects"] == 1)
+    assert joints.counters["bus_failures"] == 1 and joints.bus_ok == [True]
+    assert not joints.in_motor_mode.any()
+    joints.send_torques(np.zeros(6))  # on the new bus: asks every joint again, no torque
+    got = [node.recv(1.0) for _ in range(6)]
+    assert all(m is not None and bytes(m.data) == ENTER_MOTOR_MODE for m in got)
+    assert node.recv(0.05) is None
+
+
+def test_a_joint_that_answers_no_command_for_motor_mode_lost_s_is_asked_again(virtual_rig):
+    cfg, joints, node = virtual_rig
+    joints.start(wait_s=0.0)
+    while node.recv(0.05) is not None:
+        pass
+    time.sleep(ENTER_RETRY_S)  # the enter frames of start() are old enough to be repeated
+    joints.in_motor_mode[:] = True  # as if every node had answered
+    ranges = [JointRanges.from_config(j) for j in cfg.joints]
+
+    def reply(node_id: int) -> None:
+        node.send(can.Message(arbitration_id=0, is_extended_id=False,
+                              data=encode_reply(ranges[node_id - 1], node_id, 0.0, 0.0, 0.0)))
+
+    time.sleep(MOTOR_MODE_LOST_S)  # silence while nothing is sent is no sign of a reboot
+    joints.send_torques(np.ones(6))
+    assert joints.in_motor_mode.all()
+    t_asked = time.monotonic()
+    assert len(_frames(node, 6)) == 6
+    for node_id in (1, 3, 4, 5, 6):  # node 2 answers none of its commands
+        reply(node_id)
+    assert wait_for(lambda: np.isfinite(joints.stamp).sum() == 5)
+    time.sleep(max(t_asked + MOTOR_MODE_LOST_S - time.monotonic(), 0.0) + 0.01)
+    joints.send_torques(np.ones(6))
+    assert joints.counters["motor_mode_lost"] == 1
+    assert list(joints.in_motor_mode) == [True, False, True, True, True, True]
+    got = {m.arbitration_id: bytes(m.data) for m in (node.recv(1.0) for _ in range(6))}
+    assert got[2] == ENTER_MOTOR_MODE and sum(d == ENTER_MOTOR_MODE for d in got.values()) == 1
+    reply(2)  # answers the enter frame: back in motor mode, fresh state
+    assert wait_for(lambda: joints.in_motor_mode[1])
+    assert joints.stamp[1] > t_asked
+
+
 def test_unreachable_socketcand_server_is_a_driver_error():
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -287,6 +339,26 @@ def test_unreachable_socketcand_server_is_a_driver_error():
     bus_cfg = dataclasses.replace(CFG.backend.can.buses[0], port=port)
     with pytest.raises(DriverError, match="no socketcand server"):
         open_bus(bus_cfg, connect_timeout_s=0.5)
+
+
+def test_a_mute_or_vanished_socketcand_server_fails_fast():
+    """python-can alone would wait for the greeting forever, and retry a refused connect in a
+    busy loop for 10 s (a server that accepted open_bus's probe and then went away)."""
+    from can.interfaces.socketcand import socketcand as client
+
+    with socket.socket() as listener:  # accepts (the kernel does) but never greets
+        listener.bind(("127.0.0.1", 0))
+        listener.listen(4)
+        cfg = dataclasses.replace(CFG.backend.can.buses[0], port=listener.getsockname()[1])
+        t0 = time.monotonic()
+        with pytest.raises(DriverError):
+            open_bus(cfg, connect_timeout_s=0.3)
+        assert time.monotonic() - t0 < 3.0
+    original = client.connect_to_server
+    with _socketcand_connect(0.3), pytest.raises(OSError):  # the port is closed now
+        can.Bus(interface="socketcand", channel="can0", host="127.0.0.1", port=cfg.port)
+    assert time.monotonic() - t0 < 3.0
+    assert client.connect_to_server is original  # python-can's own again
 
 
 # ---------------------------------------------------------------------------------- hub

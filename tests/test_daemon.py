@@ -75,7 +75,8 @@ def _copy(m: Measurements) -> Measurements:
     v, j = m.vehicle, m.joints
     return Measurements(
         m.t,
-        VehicleMeasurement(v.eta.copy(), v.nu.copy(), v.attitude_stamp, v.position_stamp),
+        VehicleMeasurement(v.eta.copy(), v.nu.copy(), v.attitude_stamp, v.position_stamp,
+                           v.resets),
         JointMeasurement(j.q.copy(), j.qdot.copy(), j.tau.copy(), j.stamp.copy()),
     )
 
@@ -253,20 +254,66 @@ def test_stale_vehicle_degrades_and_recovers(cfg, model):
     k = rig.tick
     rig.run(100)
     timeout = cfg.loop.watchdog.vehicle_timeout_s
+    seen = []
 
     def stale(m, t):
         m.vehicle.position_stamp = t - 2 * timeout
+        m.vehicle.eta[:3] += 0.5  # an old position: not to be used
+        m.vehicle.eta[5] += 0.1  # the attitude is fresh: followed
+        seen.append(m.vehicle.eta.copy())
         return m
 
     rig.mutate = stale
-    rig.run(30)
+    rig.run(1)
+    held = k.step.estimate.eta[:3].copy()
+    rig.run(29)
     assert k.mode is Mode.HOLD and k.flags & Flag.DEGRADED
     assert np.all(k.step.law.u_slow == 0.0)  # u_slow off
-    assert np.all(k.step.estimate.nu == 0.0)  # vehicle treated as static
+    est = k.step.estimate
+    assert np.all(est.nu[:3] == 0.0) and np.all(est.eta[:3] == held)  # position held
+    assert np.linalg.norm(held - (seen[-1][:3] - 0.5)) < 0.01
+    assert abs(est.eta[5] - seen[-1][5]) < 1e-3  # attitude from the measurement
     assert k.degraded_ticks == 30
+
+    def stale_attitude(m, t):
+        m.vehicle.attitude_stamp = t - 2 * timeout
+        return m
+
+    rig.mutate = stale_attitude
+    rig.run(30)
+    assert k.flags & Flag.DEGRADED and np.all(k.step.estimate.nu[3:] == 0.0)
+    assert k.mode is Mode.HOLD and k.degraded_ticks == 60
     rig.mutate = None
-    rig.run(80)  # the next position message arrives
+    rig.run(80)  # the next messages arrive
     assert not k.flags & Flag.DEGRADED and k.mode is Mode.HOLD
+
+
+def test_vehicle_estimate_reset_holds_the_tool_where_it_now_is(cfg, model):
+    mission = load_mission("demo")
+    plan = lambda t0, p0, R0: mission_trajectory(mission, t0, p0, R0, cfg.loop.motion)  # noqa: E731
+    rig = Rig(cfg, model, plan=plan)
+    rig.run(until=lambda k: k.mode is Mode.TRACK)
+    k = rig.tick
+    rig.run(700)  # moving
+    p_before = k.ref.p.copy()
+    jump = np.array([3.0, -2.0, 0.5])  # m: the autopilot's EKF restarted elsewhere
+
+    def reset(m, t):
+        m.vehicle.eta[:3] += jump
+        m.vehicle.position_stamp = m.vehicle.attitude_stamp = t  # arrives as a new message
+        m.vehicle.resets = 1
+        return m
+
+    rig.mutate = reset
+    rig.run(1)
+    assert k.mode is Mode.HOLD and k.modes.reason == "vehicle estimate reset"
+    assert k.vehicle_resets == 1
+    assert any(kind == "vehicle_reset" for _, kind, _ in k.events)
+    # the reference moved with the frame: the arm is not thrown 3.6 m towards the old point
+    assert np.linalg.norm(k.ref.p - (p_before + jump)) < 0.05
+    rig.run(200)
+    assert k.mode is Mode.HOLD and k.ee_error < 0.02 and k.vehicle_resets == 1
+    assert np.all(np.abs(k.tau) <= model.tau_max)
 
 
 # ---------------------------------------------------------------- stopping

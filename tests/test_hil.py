@@ -57,6 +57,12 @@ def test_reach_over_mavlink_and_can():
                                              "LOCAL_POSITION_NED": "accepted"}
     assert stats["mavlink"]["link_ok"] and stats["can"]["replies"] > 1000
     assert final["counters"]["commands"] > 1000
+    assert final["counters"]["reconnects"] == 0
+    # the largest |torque feed-forward| each node decoded: within the MIT range, some nonzero
+    ff = final["max_abs_tau_ff"]
+    assert len(ff) == 6 and max(ff) > 0
+    assert all(t <= j.torque[1] for t, j in zip(ff, CFG.backend.can.joints, strict=True))
+    assert len(final["max_abs_tau"]) == 6
 
 
 def test_node_safe_torque_then_silence_gives_stale_stamps_and_link_loss():

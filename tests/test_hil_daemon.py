@@ -9,32 +9,19 @@ from __future__ import annotations
 import json
 import socket
 import subprocess
-import sys
 import time
 from pathlib import Path
 
-from uvmsd.bench.hil import HIL_CONFIG, _read_event
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _spawn(*args: str, **kwargs) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "uvmsd.cli", *args], cwd=ROOT, text=True,
-                            **kwargs)
+from uvmsd.bench.hil import HIL_CONFIG
+from uvmsd.bench.procs import free_port, read_event, spawn, stop
 
 
 def test_daemon_reaches_the_reach_target_over_mavlink_and_can(tmp_path: Path) -> None:
-    hub = _spawn("canhub", "--port", "0", stdout=subprocess.PIPE)
+    hub = spawn("canhub", "--port", "0", stdout=subprocess.PIPE)
     procs = [hub]
     try:
-        can_port = int(_read_event(hub, "ready", 30.0)["port"])
-        mav_port = _free_udp_port()
+        can_port = int(read_event(hub, "ready", 30.0)["port"])
+        mav_port = free_port(socket.SOCK_DGRAM)
         text = Path(HIL_CONFIG).read_text()
         text = text.replace('url: "udpin:127.0.0.1:14550"', f'url: "udpin:127.0.0.1:{mav_port}"')
         text = text.replace("port: 29536", f"port: {can_port}")
@@ -43,26 +30,18 @@ def test_daemon_reaches_the_reach_target_over_mavlink_and_can(tmp_path: Path) ->
         text = text.replace("joint_timeout_ticks: 50", "joint_timeout_ticks: 250")
         config = tmp_path / "hil.yaml"
         config.write_text(text)
-        daemon = _spawn("run", "-c", str(config), "--scenario", "reach", "--no-telemetry",
-                        "--json", stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        daemon = spawn("run", "-c", str(config), "--scenario", "reach", "--no-telemetry",
+                       "--json", stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         procs.append(daemon)
         time.sleep(1.0)
-        sim = _spawn("sim-server", "-c", str(config), "--scenario", "reach", "--mavlink",
-                     f"udpout:127.0.0.1:{mav_port}", "--can-port", str(can_port),
-                     "--duration", "30", stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        sim = spawn("sim-server", "-c", str(config), "--scenario", "reach", "--mavlink",
+                    f"udpout:127.0.0.1:{mav_port}", "--can-port", str(can_port),
+                    "--duration", "30", stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         procs.append(sim)
         out, err = daemon.communicate(timeout=60)
     finally:
         for proc in reversed(procs):
-            if proc.poll() is None:
-                proc.terminate()
-                try:
-                    proc.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
-            if proc.stdout is not None:
-                proc.stdout.close()
+            stop(proc)
     assert daemon.returncode == 0, err
     summary = json.loads(out)
     assert summary["backend"] == "hardware" and summary["faults"] == 0

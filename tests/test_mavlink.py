@@ -232,6 +232,35 @@ def test_nan_wrong_sysid_out_of_order_and_jumps_are_dropped(rig):
         camera.close()
 
 
+def test_reboot_and_a_clock_running_ahead_restart_the_streams(rig):
+    link, ap = rig
+    eta, nu = np.zeros(6), np.zeros(6)
+    t = ap.ms + 100_000
+    ap.conn.mav.attitude_send(t, 0.1, 0, 0, 0, 0, 0)
+    assert wait_for(lambda: link.attitude_time == t * 1e-3)
+    # 100 s further on the autopilot's clock a moment later on ours: another clock (another
+    # source, an autopilot restarted long ago): accepted at once, a reset of the estimate
+    ap.conn.mav.attitude_send(t + 100_000, 0.5, 0, 0, 0, 0, 0)
+    assert wait_for(lambda: link.counters["clock_jumps"] == 1)
+    link.copy_state(eta, nu)
+    assert eta[3] == pytest.approx(0.5)
+    ap.conn.mav.attitude_send(1000, -0.3, 0, 0, 0, 0, 0)  # back to 1 s since boot: a reboot
+    assert wait_for(lambda: link.counters["reboots"] == 1)
+    link.copy_state(eta, nu)
+    assert eta[3] == pytest.approx(-0.3)
+    ap.conn.mav.attitude_send(1020, -0.29, 0, 0, 0, 0, 0)  # and on from there
+    assert wait_for(lambda: link.attitude_time == 1.02)
+    assert link.resets == 2 and link.counters["out_of_order"] == 0
+    # an autopilot that ran for less than 5 s before it restarted: its clock steps back by
+    # less, but every message is older than the streams: the fifth in a row is a reboot
+    ap.conn.mav.attitude_send(4000, 0.2, 0, 0, 0, 0, 0)
+    assert wait_for(lambda: link.attitude_time == 4.0)
+    for k in range(5):
+        ap.conn.mav.attitude_send(100 + 50 * k, 0.3, 0, 0, 0, 0, 0)
+    assert wait_for(lambda: link.counters["reboots"] == 2)
+    assert link.counters["out_of_order"] == 4 and link.attitude_time == 0.3
+
+
 def test_heartbeat_interval_requests_link_loss_and_recovery(rig):
     link, ap = rig
     ap.heartbeat()

@@ -11,6 +11,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import Any
 
 import numpy as np
 
@@ -21,12 +22,16 @@ class VehicleMeasurement:
 
     ``attitude_stamp`` (roll, pitch, yaw, angular rate) and ``position_stamp`` (x, y, z, linear
     velocity) are the times (s, backend clock) of the messages they came from; ``nan`` = never.
+    ``resets`` counts the discontinuities of the vehicle's own estimate the backend has seen
+    (an autopilot reboot, an EKF reset accepted as a persistent jump): the daemon re-anchors
+    the tool reference when it changes.
     """
 
     eta: np.ndarray = field(default_factory=lambda: np.zeros(6))
     nu: np.ndarray = field(default_factory=lambda: np.zeros(6))
     attitude_stamp: float = float("nan")
     position_stamp: float = float("nan")
+    resets: int = 0
 
 
 @dataclass
@@ -114,6 +119,10 @@ class Backend(ABC):
         if self.state is not Lifecycle.ACTIVE:
             return False
         return self._write(t, dt, command)
+
+    def stats(self) -> dict[str, Any]:
+        """Counters of the backend's drivers (not real-time); none by default."""
+        return {}
 
     @abstractmethod
     def read(self, t: float, dt: float) -> Measurements:

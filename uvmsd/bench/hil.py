@@ -15,14 +15,12 @@ Resolution 1 ms (``time_boot_ms``). The bus load is the hub's frame and byte cou
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
 import math
 import os
 import signal
 import subprocess
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -36,6 +34,7 @@ from ..control.types import ToolReference
 from ..daemon.step import ControlStep
 from ..model import build_model
 from ..scenario import Scenario, load_scenario, trajectory
+from .procs import read_event, spawn, stop
 
 NAME = "hil"
 HELP = "HIL loopback: MAVLink-to-CAN latency (p50/p99) and CAN bus load, measured vs computed"
@@ -53,30 +52,6 @@ def with_ports(cfg: Any, mavlink_url: str, can_port: int) -> Any:
         b, mavlink=dataclasses.replace(b.mavlink, url=mavlink_url),
         can=dataclasses.replace(b.can, buses=buses))
     return dataclasses.replace(cfg, backend=backend)
-
-
-def _read_event(proc: subprocess.Popen, event: str, timeout: float) -> dict:
-    """The next JSON line of ``proc``'s stdout whose ``event`` is ``event`` (blocking up to
-    ``timeout`` s; raises RuntimeError when the process ends or the time is up)."""
-    import selectors
-
-    deadline = time.monotonic() + timeout
-    with selectors.DefaultSelector() as sel:
-        sel.register(proc.stdout, selectors.EVENT_READ)
-        while time.monotonic() < deadline:
-            if not sel.select(timeout=max(deadline - time.monotonic(), 0.0)):
-                break
-            line = proc.stdout.readline()
-            if not line:
-                break
-            try:
-                obj = json.loads(line)
-            except json.JSONDecodeError:
-                continue
-            if obj.get("event") == event:
-                return obj
-    raise RuntimeError(f"{proc.args[3] if len(proc.args) > 3 else proc.args}: no {event!r} "
-                       f"line (exit code {proc.poll()})")
 
 
 class HilRig:
@@ -99,27 +74,20 @@ class HilRig:
         self.final: dict = {}
         self.boot = math.nan
 
-    def _spawn(self, *args: str) -> subprocess.Popen:
-        env = dict(os.environ)
-        root = str(Path(__file__).resolve().parents[2])
-        env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
-        return subprocess.Popen([sys.executable, "-m", "uvmsd.cli", *args], env=env,
-                                stdout=subprocess.PIPE, text=True, cwd=root)
-
     def __enter__(self) -> HilRig:
         from drivers.backend import HardwareBackend
 
         try:
-            self.hub = self._spawn("canhub", "--port", "0")
-            self.can_port = int(_read_event(self.hub, "ready", 30.0)["port"])
+            self.hub = spawn("canhub", "--port", "0")
+            self.can_port = int(read_event(self.hub, "ready", 30.0)["port"])
             self.cfg = with_ports(self.base_cfg, "udpin:127.0.0.1:0", self.can_port)
             self.backend = HardwareBackend.from_config(self.cfg)
             self.backend.configure()
             port = self.backend.mavlink.local_port
-            self.sim = self._spawn("sim-server", "-c", self.config_path, "--mavlink",
+            self.sim = spawn("sim-server", "-c", self.config_path, "--mavlink",
                                    f"udpout:127.0.0.1:{port}", "--can-port",
                                    str(self.can_port), *self.sim_args)
-            self.boot = float(_read_event(self.sim, "ready", 60.0)["boot_monotonic"])
+            self.boot = float(read_event(self.sim, "ready", 60.0)["boot_monotonic"])
         except BaseException:
             self.__exit__()
             raise
@@ -129,31 +97,15 @@ class HilRig:
         """The hub's statistics now (SIGUSR1)."""
         assert self.hub is not None
         self.hub.send_signal(signal.SIGUSR1)
-        return _read_event(self.hub, "stats", 10.0)
+        return read_event(self.hub, "stats", 10.0)
 
     def __exit__(self, *exc: object) -> None:
         if self.backend is not None:
             self.backend.shutdown()
         if self.sim is not None:
-            self.final = self._stop(self.sim, "final")
+            self.final = stop(self.sim, "final")
         if self.hub is not None:
-            self._stop(self.hub, "stopped")
-
-    @staticmethod
-    def _stop(proc: subprocess.Popen, event: str) -> dict:
-        out: dict = {}
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            with contextlib.suppress(RuntimeError):
-                out = _read_event(proc, event, 10.0)
-        try:
-            proc.wait(timeout=10.0)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-        if proc.stdout is not None:
-            proc.stdout.close()
-        return out
+            stop(self.hub, "stopped")
 
 
 def wait_for_state(backend: Backend, timeout: float) -> bool:

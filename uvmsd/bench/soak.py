@@ -21,7 +21,6 @@ Goals (issue 7, for 10 minutes): no fault, RSS growth < 5 MB, overruns within th
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
@@ -38,7 +37,8 @@ from typing import Any
 
 import numpy as np
 
-from .hil import HIL_CONFIG, _read_event, with_ports
+from .hil import HIL_CONFIG, with_ports
+from .procs import daemon_summary, free_port, read_event, spawn, stop
 
 NAME = "soak"
 HELP = "the daemon on the HIL loopback for M minutes, telemetry + recording: overruns, RSS, MCAP"
@@ -50,61 +50,24 @@ OVERRUN_GOAL_PER_10K = 1.0
 SIM_DELAY_S = 1.0  # s between the daemon's start and the sim-server's (the daemon starts first)
 
 
-# ------------------------------------------------------------------------------- processes
-
-def _spawn(*args: str, stdout: Any = subprocess.PIPE, stderr: Any = None) -> subprocess.Popen:
-    env = dict(os.environ)
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    return subprocess.Popen([sys.executable, "-m", "uvmsd.cli", *args], env=env, cwd=ROOT,
-                            stdout=stdout, stderr=stderr, text=True)
-
-
-def _stop(proc: subprocess.Popen | None, event: str | None = None,
-          timeout: float = 10.0) -> dict:
-    """SIGTERM ``proc`` (reading its final ``event`` line when it has a stdout pipe), then
-    SIGKILL after ``timeout`` s; closes its pipe. Never raises."""
-    out: dict = {}
-    if proc is None:
-        return out
-    try:
-        if proc.poll() is None:
-            proc.terminate()
-            if event is not None and proc.stdout is not None:
-                with contextlib.suppress(RuntimeError, ValueError, OSError):
-                    out = _read_event(proc, event, timeout)
-        try:
-            proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    finally:
-        if proc.stdout is not None:
-            with contextlib.suppress(OSError):
-                proc.stdout.close()
-    return out
-
-
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 # ---------------------------------------------------------------------------------- config
 
 _TELEMETRY_BLOCK = re.compile(r"^telemetry:[^\n]*\n(?:(?:[ \t]+[^\n]*)?\n)*?(?=\S|\Z)", re.M)
 
 
-def soak_config_text(text: str, mavlink_port: int, can_port: int, zenoh_port: int) -> str:
+def soak_config_text(text: str, mavlink_port: int, can_port: int, zenoh_port: int,
+                     commands: bool = False) -> str:
     """``text`` (a HIL config) with the daemon's MAVLink ``udpin`` port, every socketcand bus on
-    ``can_port`` and the telemetry section replaced by zenoh on ``zenoh_port`` only."""
+    ``can_port`` and the telemetry section replaced by zenoh on ``zenoh_port`` only (with shore
+    commands on when ``commands``)."""
     text, n = re.subn(r'(url:\s*")udpin:[^"]*(")', rf"\g<1>udpin:127.0.0.1:{mavlink_port}\g<2>",
                       text)
     if n != 1:
         raise ValueError("soak: the config has no (single) backend.mavlink.url udpin line")
     text = re.sub(r"(interface:\s*socketcand\b[^\n}]*?\bport:\s*)\d+", rf"\g<1>{can_port}", text)
+    extra = ", commands: {enabled: true}" if commands else ""
     block = ("telemetry: {enabled: true, zenoh: {listen: [tcp/127.0.0.1:"
-             f"{zenoh_port}], multicast_scouting: false}}}}\n")
+             f"{zenoh_port}], multicast_scouting: false}}{extra}}}\n")
     text, n = _TELEMETRY_BLOCK.subn(block.replace("\\", "\\\\"), text, count=1)
     if n == 0:
         text = text.rstrip("\n") + "\n\n" + block
@@ -112,12 +75,13 @@ def soak_config_text(text: str, mavlink_port: int, can_port: int, zenoh_port: in
 
 
 def write_soak_config(base: str | os.PathLike[str], out: Path, mavlink_port: int,
-                      can_port: int, zenoh_port: int) -> Path:
+                      can_port: int, zenoh_port: int, commands: bool = False) -> Path:
     """Write the patched config to ``out`` and check it loads as :func:`hil.with_ports` of the
     base config with zenoh on ``zenoh_port`` (ValueError when a patch did not take)."""
     from ..config import load_config
 
-    out.write_text(soak_config_text(Path(base).read_text(), mavlink_port, can_port, zenoh_port))
+    out.write_text(soak_config_text(Path(base).read_text(), mavlink_port, can_port, zenoh_port,
+                                    commands))
     url = f"udpin:127.0.0.1:{mavlink_port}"
     expected = with_ports(load_config(base), url, can_port).backend
     got = load_config(out)
@@ -129,7 +93,7 @@ def write_soak_config(base: str | os.PathLike[str], out: Path, mavlink_port: int
         raise ValueError(f"soak: {out}: the backend ports were not patched as expected")
     z = got.telemetry.zenoh
     if not got.telemetry.enabled or z.listen != (f"tcp/127.0.0.1:{zenoh_port}",) \
-            or z.multicast_scouting:
+            or z.multicast_scouting or got.telemetry.commands.enabled != commands:
         raise ValueError(f"soak: {out}: the telemetry section was not patched as expected")
     return out
 
@@ -227,15 +191,6 @@ def check_record(record_dir: Path) -> dict[str, Any]:
 
 # ------------------------------------------------------------------------------------- run
 
-def _daemon_summary(stdout: str) -> dict:
-    for line in reversed(stdout.splitlines()):
-        with contextlib.suppress(json.JSONDecodeError):
-            obj = json.loads(line)
-            if isinstance(obj, dict) and "ticks" in obj:
-                return obj
-    return {}
-
-
 def _round(x: Any, nd: int = 2) -> Any:
     if isinstance(x, float):
         return round(x, nd) if math.isfinite(x) else None
@@ -257,21 +212,21 @@ def run(minutes: float = 10.0, config_path: str | os.PathLike[str] = HIL_CONFIG,
         record = tmp / "records"
         out_path, err_path = tmp / "daemon.out", tmp / "daemon.err"
         try:
-            hub = _spawn("canhub", "--port", "0")
-            can_port = int(_read_event(hub, "ready", 30.0)["port"])
-            mav_port = _free_port(socket.SOCK_DGRAM)
+            hub = spawn("canhub", "--port", "0")
+            can_port = int(read_event(hub, "ready", 30.0)["port"])
+            mav_port = free_port(socket.SOCK_DGRAM)
             config = write_soak_config(config_path, tmp / "soak.yaml", mav_port, can_port,
-                                       _free_port(socket.SOCK_STREAM))
+                                       free_port(socket.SOCK_STREAM))
             with open(out_path, "w") as out, open(err_path, "w") as err:
-                daemon = _spawn("run", "-c", str(config), "--mission", "demo", "--duration",
+                daemon = spawn("run", "-c", str(config), "--mission", "demo", "--duration",
                                 f"{duration:g}", "--record", str(record), "--json",
                                 stdout=out, stderr=err)
             sampler = RssSampler(daemon.pid, sample_s)
             sampler.start()
             time.sleep(SIM_DELAY_S)
-            sim = _spawn("sim-server", "-c", str(config), "--scenario", "reach", "--mavlink",
+            sim = spawn("sim-server", "-c", str(config), "--scenario", "reach", "--mavlink",
                          f"udpout:127.0.0.1:{mav_port}", "--can-port", str(can_port))
-            _read_event(sim, "ready", 60.0)
+            read_event(sim, "ready", 60.0)
             if log is not None:
                 log(f"soak: daemon pid {daemon.pid}, {duration:g} s ...")
             try:
@@ -283,10 +238,10 @@ def run(minutes: float = 10.0, config_path: str | os.PathLike[str] = HIL_CONFIG,
         finally:
             if sampler is not None:
                 sampler.stop()
-            _stop(daemon)
-            _stop(sim, "final")
-            _stop(hub, "stopped")
-        summary = _daemon_summary(out_path.read_text())
+            stop(daemon)
+            stop(sim, "final")
+            stop(hub, "stopped")
+        summary = daemon_summary(out_path.read_text())
         if not summary:
             tail = err_path.read_text()[-2000:]
             raise RuntimeError(f"soak: no JSON summary from the daemon (exit {code}): {tail}")
@@ -307,6 +262,7 @@ def run(minutes: float = 10.0, config_path: str | os.PathLike[str] = HIL_CONFIG,
         "wake_p99_us": summary.get("wake_p99_us"),
         "compute_p99_us": summary.get("compute_p99_us"),
         "faults": faults,
+        "fault_reason": summary.get("fault_reason") or "",
         **{k: _round(v) for k, v in rss.items()},
         **mcap,
         "telemetry_dropped": int(summary.get("telemetry_dropped") or 0),
@@ -338,7 +294,8 @@ def _print_table(r: dict[str, Any]) -> None:
         ("minutes / ticks", f"{r['minutes']:g} / {r['ticks']}"),
         ("overruns (per 10k)", f"{r['overruns']} ({r['overruns_per_10k']:g})"),
         ("wake p99 / compute p99 (us)", f"{r['wake_p99_us']} / {r['compute_p99_us']}"),
-        ("faults", f"{r['faults']} (controller {r['controller_faults']})"),
+        ("faults", f"{r['faults']} (controller {r['controller_faults']}) "
+                   f"{r['fault_reason']}".rstrip()),
         ("daemon RSS start / end / growth (MB)",
          f"{r['rss_start_mb']} / {r['rss_end_mb']} / {r['rss_growth_mb']}"),
         ("children RSS start / end / growth (MB)",

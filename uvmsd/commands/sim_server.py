@@ -1,6 +1,12 @@
 """`uvmsd sim-server [-c FILE]`: the simulated ODIN in its own process, in real time, as an
 autopilot over MAVLink and MIT-mode joint nodes over CAN (the config's ``backend`` section
-says where: the sim takes the other end of ``backend.mavlink.url`` and joins the CAN buses)."""
+says where: the sim takes the other end of ``backend.mavlink.url`` and joins the CAN buses,
+re-joining one that fails, e.g. a canhub restarted).
+
+stdout carries JSON lines: ``ready`` (MAVLink URL, boot time) and, at exit, ``final``: the true
+state, ``counters`` (among them ``reconnects``), per node ``max_abs_tau_ff`` (the largest
+|torque feed-forward| it decoded, N m) and ``max_abs_tau`` (the largest |torque| applied, N m),
+and the ``trace``."""
 
 from __future__ import annotations
 
@@ -96,6 +102,7 @@ def main(args: argparse.Namespace) -> int:
         server.run(args.duration)
     finally:
         final = {"event": "final", **server.truth(), "counters": server.counters,
+                 "max_abs_tau_ff": server.max_abs_tau_ff, "max_abs_tau": server.max_abs_tau,
                  "trace": server.trace}
         server.close()
     print(json.dumps(final), flush=True)

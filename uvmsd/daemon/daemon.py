@@ -24,6 +24,7 @@ import numpy as np
 from ..backend import Backend
 from ..errors import UvmsError
 from ..model import build_model
+from ..telemetry.encode import json_finite
 from . import rt
 from .executive import Executive
 from .link import open_link
@@ -335,6 +336,7 @@ class Daemon:
             "safe_action_ticks": tick.safe_ticks,
             "saturated_ticks": tick.saturated_ticks,
             "refused_commands": tick.refused_commands,
+            "vehicle_resets": tick.vehicle_resets,
             "stop_s": tick.stop_s,
             "last_command_safe": bool(tick.flags & Flag.SAFE_ACTION),
             "telemetry": self.link_note,
@@ -348,6 +350,6 @@ class Daemon:
             "wall_s": wall,
             "error": repr(ex.error) if ex.error is not None else "",
             "exit_code": self.exit_code,
+            "backend_stats": self.backend.stats(),
         }
-        return {k: None if isinstance(v, float) and not math.isfinite(v) else v
-                for k, v in out.items()}
+        return json_finite(out)

@@ -46,8 +46,8 @@ class ControlStep:
         self.started = False
         self._q_ddot: np.ndarray | None = None
         self._tau_v: np.ndarray | None = None
-        self._degraded = False
-        self._eta_static = np.zeros(6)
+        self._stale = [False, False]  # position, attitude held at the last tick
+        self._eta_held = np.zeros(6)
 
     def restart(self) -> None:
         """Reset the controller at the next tick (not real-time critical): after a fault or
@@ -55,20 +55,24 @@ class ControlStep:
         self.started = False
 
     def state(self, t: float, meas: Measurements, joint_age: float = 0.0,
-              degraded: bool = False) -> StateEstimate:
-        """The tick's state estimate from ``meas`` (real-time); vehicle static when degraded."""
+              stale_position: bool = False, stale_attitude: bool = False) -> StateEstimate:
+        """The tick's state estimate from ``meas`` (real-time). A stale part of the vehicle
+        state is held where it was last fresh and its velocity taken as zero: an old position
+        does not throw away a fresh attitude (ArduSub without a position source sends none)."""
         joints = meas.joints
         est = self.estimator.update(
             t, meas.vehicle, joints.q, joints.qdot, joint_age,
             self.data if self.started else None, self._q_ddot, self._tau_v,
         )
-        if degraded:
-            if not self._degraded:
-                self._eta_static[:] = est.eta
-            est.eta[:] = self._eta_static
-            est.nu[:] = 0.0
-            est.nu_dot = None
-        self._degraded = degraded
+        for k, stale in enumerate((stale_position, stale_attitude)):
+            part = slice(3 * k, 3 * k + 3)
+            if stale:
+                if not self._stale[k]:
+                    self._eta_held[part] = est.eta[part]
+                est.eta[part] = self._eta_held[part]
+                est.nu[part] = 0.0
+                est.nu_dot = None
+            self._stale[k] = stale
         return est
 
     def evaluate(self, est: StateEstimate) -> ModelData:
@@ -96,11 +100,13 @@ class ControlStep:
         return out
 
     def __call__(self, t: float, meas: Measurements, ref: ToolReference, slow: bool,
-                 joint_age: float = 0.0, degraded: bool = False) -> ControlOutput:
-        """One tick: estimate, evaluate, control (real-time; never raises for bad inputs)."""
-        est = self.estimate = self.state(t, meas, joint_age, degraded)
+                 joint_age: float = 0.0, stale_position: bool = False,
+                 stale_attitude: bool = False) -> ControlOutput:
+        """One tick: estimate, evaluate, control (real-time; never raises for bad inputs);
+        a stale vehicle state turns u_slow off."""
+        est = self.estimate = self.state(t, meas, joint_age, stale_position, stale_attitude)
         self.evaluate(est)
-        return self.control(t, est, ref, slow, degraded)
+        return self.control(t, est, ref, slow, stale_position or stale_attitude)
 
 
 _add = np.add.reduce

@@ -84,6 +84,8 @@ class DaemonTick:
         self._plan_on_capture = True
         self._last_slow = -1
         self._rejected = 0
+        self._vehicle_resets = 0
+        self._stale_position = self._stale_attitude = True
         self.t_start = math.nan
         self.t = math.nan
         self.eta_start = np.zeros(6)
@@ -94,6 +96,7 @@ class DaemonTick:
         self.safe_ticks = 0
         self.saturated_ticks = 0
         self.refused_commands = 0
+        self.vehicle_resets = 0
         self.ee_error = math.nan
         self.ee_sq_sum = 0.0
         self.ee_count = 0
@@ -141,8 +144,10 @@ class DaemonTick:
         np.less_equal(self._age, w.joint_timeout_ticks * self.dt, out=self._fresh)  # nan: stale
         joints_fresh = bool(self._fresh.all())
         joints_finite = finite(joints.q) and finite(joints.qdot)
-        vehicle_fresh = (t - vehicle.attitude_stamp <= w.vehicle_timeout_s
-                         and t - vehicle.position_stamp <= w.vehicle_timeout_s)
+        # nan stamps (never) compare False: stale
+        self._stale_attitude = not t - vehicle.attitude_stamp <= w.vehicle_timeout_s
+        self._stale_position = not t - vehicle.position_stamp <= w.vehicle_timeout_s
+        vehicle_fresh = not (self._stale_attitude or self._stale_position)
         inputs_ok = joints_fresh and joints_finite and vehicle_fresh
         self.flags = Flag.NONE
         if self.stop_after is not None and t - self.t_start >= self.stop_after:
@@ -195,7 +200,7 @@ class DaemonTick:
             self.degraded_ticks += 1
         step = self.step
         joint_age = float(self._age.max())
-        est = step.state(t, meas, joint_age, degraded)
+        est = step.state(t, meas, joint_age, self._stale_position, self._stale_attitude)
         step.estimate = est
         if step.estimator.rejected != self._rejected:
             self._rejected = step.estimator.rejected
@@ -204,6 +209,11 @@ class DaemonTick:
         if not (finite(est.eta) and finite(est.nu)):
             self.flags |= Flag.NON_FINITE
             return self._fault(t, "non-finite vehicle estimate")
+        resets = meas.vehicle.resets
+        if resets != self._vehicle_resets:
+            self._vehicle_resets = resets
+            if not self._capture:
+                self._vehicle_reset(t)
         data = step.evaluate(est)
         if self._capture:  # entering HOLD: hold the tool where it is
             self._capture = False
@@ -309,6 +319,17 @@ class DaemonTick:
             self.fault_reason = reason
             self.events.append((t, "fault", {"reason": reason}))
         return False
+
+    def _vehicle_reset(self, t: float) -> None:
+        """The vehicle's estimate jumped (autopilot reboot, EKF reset): a NED reference of the
+        old frame would throw the arm at a point that moved with it, so hold the tool where it
+        is now; a mission is not resumed (a ``track`` command restarts it)."""
+        self.vehicle_resets += 1
+        self._capture = True
+        self._plan_on_capture = False
+        self.events.append((t, "vehicle_reset", {"resets": self._vehicle_resets}))
+        if self.modes.mode is Mode.TRACK:
+            self._go(Mode.HOLD, t, "vehicle estimate reset")
 
     def _hold_at(self, p: np.ndarray, R: np.ndarray) -> None:
         self.path = Hold(np.array(p, float), np.array(R, float))

@@ -65,17 +65,17 @@ def state_dicts(seq: int, block: np.ndarray) -> list[dict[str, Any]]:
         columns[name] = col.tolist()
     names = list(columns)
     rows = [dict(zip(names, values, strict=True)) for values in zip(*columns.values(), strict=True)]
-    return rows if finite else [_finite(row) for row in rows]
+    return rows if finite else [json_finite(row) for row in rows]
 
 
-def _finite(value: Any) -> Any:
+def json_finite(value: Any) -> Any:
     """``value`` with every non-finite float replaced by None (JSON null)."""
     if isinstance(value, float):
         return value if math.isfinite(value) else None
     if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
+        return {k: json_finite(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_finite(v) for v in value]
+        return [json_finite(v) for v in value]
     return value
 
 
@@ -97,4 +97,4 @@ def dumps(obj: Any) -> bytes:
         return json.dumps(obj, default=_default, allow_nan=False, separators=(",", ":")).encode()
     except ValueError:  # a NaN or infinity somewhere
         plain = json.loads(json.dumps(obj, default=_default))
-        return json.dumps(_finite(plain), separators=(",", ":")).encode()
+        return json.dumps(json_finite(plain), separators=(",", ":")).encode()

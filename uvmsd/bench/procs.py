@@ -1,0 +1,88 @@
+"""Subprocesses of the loopback benchmarks: `uvmsd` commands started with this checkout on the
+path, their JSON event lines read, stopped cleanly on any exit; free loopback ports."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import selectors
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def spawn(*args: str, stdout: Any = subprocess.PIPE, stderr: Any = None) -> subprocess.Popen:
+    """``python -m uvmsd.cli ARGS`` in the checkout (text pipes)."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    return subprocess.Popen([sys.executable, "-m", "uvmsd.cli", *args], env=env, cwd=ROOT,
+                            stdout=stdout, stderr=stderr, text=True)
+
+
+def read_event(proc: subprocess.Popen, event: str, timeout: float) -> dict:
+    """The next JSON line of ``proc``'s stdout whose ``event`` is ``event`` (blocking up to
+    ``timeout`` s; raises RuntimeError when the process ends or the time is up)."""
+    deadline = time.monotonic() + timeout
+    with selectors.DefaultSelector() as sel:
+        sel.register(proc.stdout, selectors.EVENT_READ)
+        while time.monotonic() < deadline:
+            if not sel.select(timeout=max(deadline - time.monotonic(), 0.0)):
+                break
+            line = proc.stdout.readline()
+            if not line:
+                break
+            try:
+                obj = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if isinstance(obj, dict) and obj.get("event") == event:
+                return obj
+    raise RuntimeError(f"{proc.args[3] if len(proc.args) > 3 else proc.args}: no {event!r} "
+                       f"line (exit code {proc.poll()})")
+
+
+def stop(proc: subprocess.Popen | None, event: str | None = None, timeout: float = 10.0) -> dict:
+    """SIGTERM ``proc`` (reading its final ``event`` line when it has a stdout pipe), then
+    SIGKILL after ``timeout`` s; closes its pipe. Never raises."""
+    out: dict = {}
+    if proc is None:
+        return out
+    try:
+        if proc.poll() is None:
+            proc.terminate()
+            if event is not None and proc.stdout is not None:
+                with contextlib.suppress(RuntimeError, ValueError, OSError):
+                    out = read_event(proc, event, timeout)
+        try:
+            proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    finally:
+        if proc.stdout is not None:
+            with contextlib.suppress(OSError):
+                proc.stdout.close()
+    return out
+
+
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    """A port free on 127.0.0.1 now (``kind`` SOCK_STREAM or SOCK_DGRAM)."""
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def daemon_summary(stdout: str) -> dict:
+    """The exit summary `uvmsd run --json` printed last (``{}`` when there is none)."""
+    for line in reversed(stdout.splitlines()):
+        with contextlib.suppress(json.JSONDecodeError):
+            obj = json.loads(line)
+            if isinstance(obj, dict) and "ticks" in obj:
+                return obj
+    return {}
