@@ -214,10 +214,11 @@ loop:
   fast_rate_hz: 500.0             # Hz, manipulator task, 1..1000      (default 500)
   slow_rate_hz: 50.0              # Hz, vehicle task; fast/slow must be an integer (default 50)
   watchdog:
-    # the simulated joint nodes are one Python process sharing two cores with the daemon and
-    # the hub: their replies come up to tens of ms late now and then; real MIT-mode nodes answer
-    # within a tick, so keep the default 5 ticks on a vehicle
-    joint_timeout_ticks: 50
+    # the simulated joint nodes are one Python process sharing two cores with the daemon, the
+    # hub and the telemetry publisher: on a loaded machine their replies come over 100 ms late
+    # now and then (a 10-minute soak at 50 ticks faulted once), so 0.5 s here; real MIT-mode
+    # nodes answer within a tick: keep the default 5 ticks on a vehicle
+    joint_timeout_ticks: 250
 
 # -------------------------------------------------------------------------------- telemetry
 telemetry:

@@ -553,9 +553,8 @@ class CanJoints:
     ``stamp`` (s, ``time.monotonic()`` of the reply; ``nan`` = never). Counters in ``stats()``,
     among them ``bus_failures`` and ``reconnects`` (per bus failure and re-open) and
     ``motor_mode_lost`` (joints whose commands went unanswered for ``MOTOR_MODE_LOST_S``,
-    asked to enter motor mode
-    again; the joints of a re-opened bus are too, uncounted). While a bus is down its sends
-    fail fast (``send_errors``).
+    asked to enter motor mode again; the joints of a re-opened bus are too, uncounted). While
+    a bus is down its sends fail fast (``send_errors``).
     """
 
     def __init__(self, can_cfg: Any, buses: Sequence[can.BusABC] | None = None,

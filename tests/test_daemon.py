@@ -286,6 +286,35 @@ def test_stale_vehicle_degrades_and_recovers(cfg, model):
     rig.mutate = None
     rig.run(80)  # the next messages arrive
     assert not k.flags & Flag.DEGRADED and k.mode is Mode.HOLD
+    assert k.vehicle_resets == 0  # back about where it was held: no reset
+
+
+def test_a_held_position_that_comes_back_far_off_is_a_vehicle_reset(cfg, model):
+    rig = Rig(cfg, model).to_hold()
+    k = rig.tick
+    timeout = cfg.loop.watchdog.vehicle_timeout_s
+
+    def stale(m, t):
+        m.vehicle.position_stamp = t - 2 * timeout
+        return m
+
+    rig.mutate = stale
+    rig.run(20)
+    assert k.flags & Flag.DEGRADED and k.vehicle_resets == 0
+    p = k.ref.p.copy()
+    shift = np.array([0.3, 0.0, 0.0])  # m: the vehicle drifted while its position was stale
+
+    def drifted(m, t):
+        m.vehicle.eta[:3] += shift
+        m.vehicle.position_stamp = t
+        return m
+
+    rig.mutate = drifted
+    rig.run(1)
+    assert k.vehicle_resets == 1 and not k.flags & Flag.DEGRADED
+    assert np.linalg.norm(k.ref.p - (p + shift)) < 0.05  # held where the tool now is
+    rig.run(100)
+    assert k.mode is Mode.HOLD and k.ee_error < 0.02 and k.vehicle_resets == 1
 
 
 def test_vehicle_estimate_reset_holds_the_tool_where_it_now_is(cfg, model):

@@ -2,12 +2,7 @@
 (the daemon and the sim-server as subprocesses, the CAN hub and a MAVLink proxy switching
 faults while they run, shore commands over zenoh), each phase checked against its expected
 behaviour, each run against the invariants (exit 0, no exception from the loop, no torque
-beyond limits in the record or at the nodes, the record whole).
-
-Two cores run four processes here: the simulated nodes can answer late by more than the HIL
-config's 50 ticks under load, which is a slow machine and not a daemon fault, so the joint
-watchdog gets 0.5 s (as in the soak and HIL daemon tests); `uvmsd bench faults` uses the
-config's value."""
+beyond limits in the record or at the nodes, the record whole)."""
 
 from __future__ import annotations
 
@@ -20,7 +15,7 @@ from uvmsd.bench import faults
 def test_faults_behave_as_expected(which: str) -> None:
     if which == "tlog" and not faults.tlog_path().exists():
         pytest.skip(f"the ArduSub logs are not beside the checkout ({faults.tlog_path()})")
-    r = faults.run(which, joint_timeout_ticks=250)
+    r = faults.run(which)
     problems = r["problems"] + [f"{x['phase'].name}: {p}" for x in r["rows"]
                                 for p in x["problems"]]
     assert not problems, faults.table([r])

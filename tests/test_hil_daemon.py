@@ -25,9 +25,6 @@ def test_daemon_reaches_the_reach_target_over_mavlink_and_can(tmp_path: Path) ->
         text = Path(HIL_CONFIG).read_text()
         text = text.replace('url: "udpin:127.0.0.1:14550"', f'url: "udpin:127.0.0.1:{mav_port}"')
         text = text.replace("port: 29536", f"port: {can_port}")
-        # a loaded 2-core machine can delay the simulated nodes' replies past the HIL config's
-        # 50 ticks: a slow machine, not a daemon fault; give the joint watchdog 0.5 s here
-        text = text.replace("joint_timeout_ticks: 50", "joint_timeout_ticks: 250")
         config = tmp_path / "hil.yaml"
         config.write_text(text)
         daemon = spawn("run", "-c", str(config), "--scenario", "reach", "--no-telemetry",

@@ -25,7 +25,7 @@ from drivers.mavlink import (
     rpy_from_quaternion,
     wrench_from_axes,
 )
-from tests.support import tlog_records, wait_for
+from tests.support import Autopilot, tlog_records, wait_for
 from uvmsd.backend import Command
 from uvmsd.config import load_config
 
@@ -125,34 +125,6 @@ def test_replayed_ardusub_log(log, start, stop):
 
 
 # ---------------------------------------------------------------------------------- scripted
-
-
-class Autopilot:
-    """A scripted autopilot: a pymavlink udpout connection to the driver's port."""
-
-    def __init__(self, port: int, sysid: int = 1, compid: int = 1):
-        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=sysid,
-                                               source_component=compid, dialect="ardupilotmega")
-        self.boot = time.monotonic()
-
-    @property
-    def ms(self) -> int:
-        return int((time.monotonic() - self.boot) * 1000)
-
-    def heartbeat(self) -> None:
-        self.conn.mav.heartbeat_send(M.MAV_TYPE_SUBMARINE, M.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0,
-                                     M.MAV_STATE_ACTIVE)
-
-    def recv(self, kind: str, timeout: float = 3.0):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            m = self.conn.recv_match(type=kind, blocking=True, timeout=0.1)
-            if m is not None:
-                return m
-        return None
-
-    def close(self) -> None:
-        self.conn.close()
 
 
 @pytest.fixture

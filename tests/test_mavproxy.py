@@ -16,7 +16,7 @@ import pytest
 
 from drivers.mavlink import MavlinkLink, mavutil, quaternion_from_rpy
 from sim.mavproxy import REORDER_HOLD_MAX_S, MavFaults, MavProxy, tlog_records
-from tests.support import wait_for
+from tests.support import Autopilot, wait_for
 from uvmsd.config import load_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -27,26 +27,6 @@ CRASH = TLOGS / "distance-sensor-crash.tlog"
 CFG = load_config(ROOT / "config" / "odin-hil.yaml")
 M = mavutil.mavlink
 NAN21 = [math.nan] * 21
-
-
-class Sim:
-    """The sim's end: a pymavlink ``udpout`` to the proxy, stamping with its own boot time."""
-
-    def __init__(self, port: int):
-        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
-                                               source_component=1, dialect="ardupilotmega")
-        self.boot = time.monotonic()
-
-    @property
-    def ms(self) -> int:
-        return int((time.monotonic() - self.boot) * 1000)
-
-    def heartbeat(self) -> None:
-        self.conn.mav.heartbeat_send(M.MAV_TYPE_SUBMARINE, M.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0,
-                                     M.MAV_STATE_ACTIVE)
-
-    def recv(self, kind: str, timeout: float = 3.0):
-        return self.conn.recv_match(type=kind, blocking=True, timeout=timeout)
 
 
 def _drain(conn, out: list, kind: str | None = None) -> None:
@@ -79,13 +59,13 @@ def chain(rx):
     """sim -> proxy -> receiver; the proxy's faults are set by the test."""
     conn, port = rx
     proxy = MavProxy(port).start()
-    sim = Sim(proxy.port)
+    sim = Autopilot(proxy.port)
     yield sim, proxy, conn
     sim.conn.close()
     proxy.stop()
 
 
-def _attitudes(sim: Sim, proxy: MavProxy, conn, n: int) -> list:
+def _attitudes(sim: Autopilot, proxy: MavProxy, conn, n: int) -> list:
     """Send ATTITUDE k = 0..n-1 (time_boot_ms = k); everything the receiver got, in order."""
     got: list = []
     _paced(proxy, lambda k: sim.conn.mav.attitude_send(k, 0, 0, 0, 0, 0, 0), n,
@@ -298,7 +278,7 @@ def link_chain():
     link = MavlinkLink(cfg, 1025.0, 9.81)
     link.open()
     proxy = MavProxy(link.local_port).start()
-    sim = Sim(proxy.port)
+    sim = Autopilot(proxy.port)
     yield sim, proxy, link
     sim.conn.close()
     proxy.stop()

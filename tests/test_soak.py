@@ -28,14 +28,8 @@ def test_rss_growth_windows() -> None:
     assert g["rss_start_mb"] == 104.5 and g["rss_end_mb"] == 113.5
 
 
-def test_short_soak_runs_clean_and_records_gap_free(tmp_path) -> None:
-    # four processes share two cores here: the simulated nodes' replies can come late by more
-    # than the HIL config's 50 ticks when the machine is loaded, and that is a slow machine,
-    # not a fault of the daemon: give the joint watchdog 0.5 s in this test
-    config = tmp_path / "odin-hil.yaml"
-    config.write_text(soak.HIL_CONFIG.read_text().replace(
-        "joint_timeout_ticks: 50", "joint_timeout_ticks: 250"))
-    r = soak.run(minutes=0.25, config_path=config)
+def test_short_soak_runs_clean_and_records_gap_free() -> None:
+    r = soak.run(minutes=0.25)
     assert r["daemon_exit_code"] == 0, r
     assert r["faults"] == 0 and r["controller_faults"] == 0 and r["goals"]["no_fault"], r
     assert r["ticks"] > 0.5 * 15 * 500, r

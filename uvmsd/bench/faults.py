@@ -695,7 +695,7 @@ def observed_text(o: Observed) -> str:
                     "injected", "blocked"))}
     if injected:
         parts.append("injected " + ", ".join(f"{k} {v}" for k, v in injected.items()))
-    parts.append(f"max |tau|/tau_max {o.tau_ratio:.2f}")
+    parts.append(f"peak torque {o.tau_ratio:.2f} tau_max")
     return "; ".join(parts)
 
 
@@ -712,7 +712,7 @@ def table(results: list[dict[str, Any]]) -> str:
         lines.append(
             f"| (whole `{r['run']}` run) | exit 0, no exception from the loop, no torque "
             f"beyond limits, record whole | exit {inv['exit_code']}, loop error "
-            f"{inv['loop_error']!r}, largest |tau|/tau_max {inv['record_tau_ratio']:.2f} "
+            f"{inv['loop_error']!r}, peak torque {inv['record_tau_ratio']:.2f} tau_max "
             f"recorded / {inv['node_tau_ratio']:.2f} at the nodes, {inv['mcap_state_messages']}"
             f" /state records gap-free: {inv['mcap_gap_free']} | {ok} |")
     return "\n".join(lines)

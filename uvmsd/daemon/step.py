@@ -48,6 +48,7 @@ class ControlStep:
         self._tau_v: np.ndarray | None = None
         self._stale = [False, False]  # position, attitude held at the last tick
         self._eta_held = np.zeros(6)
+        self.rejoin_step = np.zeros(2)  # m, rad: how far a part jumped as it became fresh
 
     def restart(self) -> None:
         """Reset the controller at the next tick (not real-time critical): after a fault or
@@ -64,6 +65,7 @@ class ControlStep:
             t, meas.vehicle, joints.q, joints.qdot, joint_age,
             self.data if self.started else None, self._q_ddot, self._tau_v,
         )
+        self.rejoin_step[:] = 0.0
         for k, stale in enumerate((stale_position, stale_attitude)):
             part = slice(3 * k, 3 * k + 3)
             if stale:
@@ -72,6 +74,11 @@ class ControlStep:
                 est.eta[part] = self._eta_held[part]
                 est.nu[part] = 0.0
                 est.nu_dot = None
+            elif self._stale[k]:  # fresh again: the held value is replaced in one step
+                d = est.eta[part] - self._eta_held[part]
+                if k == 1:
+                    d = (d + math.pi) % (2 * math.pi) - math.pi
+                self.rejoin_step[k] = math.sqrt(float(d @ d))
             self._stale[k] = stale
         return est
 

@@ -31,6 +31,9 @@ from .modes import Flag, Mode, ModeMachine
 from .safety import clamp_torque, safe_torque
 from .step import ControlStep, finite
 
+REJOIN_M = 0.1  # m: a held vehicle position replaced by a fresh one this far off ...
+REJOIN_RAD = 0.1  # rad: ... or a held attitude: a vehicle reset (the reference re-anchored)
+
 Plan = Callable[[float, np.ndarray, np.ndarray], Any]
 """``plan(t0, p0, R0)`` -> a trajectory with ``sample`` and ``end`` (s) starting at backend
 time ``t0`` from the tool pose ``(p0, R0)`` (NED): a mission, a scenario reference."""
@@ -210,7 +213,10 @@ class DaemonTick:
             self.flags |= Flag.NON_FINITE
             return self._fault(t, "non-finite vehicle estimate")
         resets = meas.vehicle.resets
-        if resets != self._vehicle_resets:
+        rejoin = step.rejoin_step
+        if resets != self._vehicle_resets or rejoin[0] > REJOIN_M or rejoin[1] > REJOIN_RAD:
+            # the estimate jumped: the driver saw a reset, or a part held while it was stale
+            # (DEGRADED) came back far from where it was held
             self._vehicle_resets = resets
             if not self._capture:
                 self._vehicle_reset(t)
@@ -321,9 +327,10 @@ class DaemonTick:
         return False
 
     def _vehicle_reset(self, t: float) -> None:
-        """The vehicle's estimate jumped (autopilot reboot, EKF reset): a NED reference of the
-        old frame would throw the arm at a point that moved with it, so hold the tool where it
-        is now; a mission is not resumed (a ``track`` command restarts it)."""
+        """The vehicle's estimate jumped (autopilot reboot, EKF reset, a long-stale position
+        replaced): a NED reference of the old frame would throw the arm at a point that moved
+        with it, so hold the tool where it is now; a mission is not resumed (a ``track``
+        command restarts it)."""
         self.vehicle_resets += 1
         self._capture = True
         self._plan_on_capture = False
