@@ -63,6 +63,13 @@ def frame_length(buf: bytes, i: int) -> int | None:
     return None
 
 
+def ardusub_tlogs() -> Path:
+    """The real ArduSub logs shipped beside the checkout (``../shared/data/ardusub-tlogs``;
+    ``/work/shared/...`` when the checkout is elsewhere, e.g. a CI clone)."""
+    local = Path(__file__).resolve().parents[2] / "shared" / "data" / "ardusub-tlogs"
+    return local if local.is_dir() else Path("/work/shared/data/ardusub-tlogs")
+
+
 def tlog_records(path: Path | str) -> list[tuple[float, bytes]]:
     """(time s, raw packet) records of a tlog: 8-byte big-endian microseconds + one packet."""
     buf = Path(path).read_bytes()

@@ -25,14 +25,13 @@ from drivers.mavlink import (
     rpy_from_quaternion,
     wrench_from_axes,
 )
+from sim.mavproxy import ardusub_tlogs
 from tests.support import Autopilot, tlog_records, wait_for
 from uvmsd.backend import Command
 from uvmsd.config import load_config
 
 ROOT = Path(__file__).resolve().parents[1]
-TLOGS = ROOT.parent / "shared" / "data" / "ardusub-tlogs"
-if not TLOGS.is_dir():
-    TLOGS = Path("/work/shared/data/ardusub-tlogs")
+TLOGS = ardusub_tlogs()
 CFG = load_config(ROOT / "config" / "odin-hil.yaml")
 M = mavutil.mavlink
 

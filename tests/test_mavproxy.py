@@ -15,14 +15,12 @@ import numpy as np
 import pytest
 
 from drivers.mavlink import MavlinkLink, mavutil, quaternion_from_rpy
-from sim.mavproxy import REORDER_HOLD_MAX_S, MavFaults, MavProxy, tlog_records
+from sim.mavproxy import REORDER_HOLD_MAX_S, MavFaults, MavProxy, ardusub_tlogs, tlog_records
 from tests.support import Autopilot, wait_for
 from uvmsd.config import load_config
 
 ROOT = Path(__file__).resolve().parents[1]
-TLOGS = ROOT.parent / "shared" / "data" / "ardusub-tlogs"
-if not TLOGS.is_dir():
-    TLOGS = Path("/work/shared/data/ardusub-tlogs")
+TLOGS = ardusub_tlogs()
 CRASH = TLOGS / "distance-sensor-crash.tlog"
 CFG = load_config(ROOT / "config" / "odin-hil.yaml")
 M = mavutil.mavlink

@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from .hil import HIL_CONFIG
-from .procs import ROOT, daemon_summary, free_port, read_event, spawn, stop
+from .procs import daemon_summary, free_port, read_event, spawn, stop
 from .soak import check_record, write_soak_config
 
 NAME = "faults"
@@ -59,12 +59,10 @@ _DEGRADED, _STALE, _SAFE = 1, 2, 32  # uvmsd.daemon.modes.Flag bits
 
 
 def tlog_path() -> Path:
-    """The real ArduSub logs shipped beside the checkout (``../shared/data/ardusub-tlogs``)."""
-    for base in (ROOT.parent / "shared", Path("/work/shared")):
-        p = base / "data" / "ardusub-tlogs" / TLOG
-        if p.exists():
-            return p
-    return ROOT.parent / "shared" / "data" / "ardusub-tlogs" / TLOG
+    """The BAD_DATA-heavy real ArduSub log (:func:`sim.mavproxy.ardusub_tlogs`)."""
+    from sim.mavproxy import ardusub_tlogs
+
+    return ardusub_tlogs() / TLOG
 
 
 # ------------------------------------------------------------------------------- the rig
@@ -80,6 +78,7 @@ class FaultRig:
 
         from ..config import load_config
         from ..model import build_model
+        from ..telemetry.session import keys
 
         self.tmp = tmp
         self.record = tmp / "records"
@@ -97,6 +96,7 @@ class FaultRig:
         self.config = write_soak_config(base, tmp / "faults.yaml", self.mav_port, self.can_port,
                                         self.zenoh_port, commands=True)
         self.cfg = load_config(self.config)
+        self.keys = keys(self.cfg.name)
         self.tau_max = np.asarray(build_model(self.cfg.plant).tau_max, float)
         joints = self.cfg.backend.can.joints
         self.mit_quantum = np.array([(j.torque[1] - j.torque[0]) / 4095.0 for j in joints])
@@ -113,7 +113,7 @@ class FaultRig:
 
     def start(self) -> None:
         """Start the daemon, then (as on a vehicle) the simulated ODIN; wait for TRACK."""
-        import zenoh
+        from ..telemetry.session import open_session
 
         with open(self.out_path, "w") as out, open(self.err_path, "w") as err:
             self.daemon = spawn("run", "-c", str(self.config), "--mission", "demo",
@@ -121,10 +121,8 @@ class FaultRig:
                                 stdout=out, stderr=err)
         time.sleep(1.0)
         self.start_sim()
-        conf = {"mode": "peer", "connect": {"endpoints": [f"tcp/127.0.0.1:{self.zenoh_port}"]},
-                "listen": {"endpoints": []},
-                "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}}}
-        self.session = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
+        self.session = open_session(self.cfg.telemetry.zenoh, mode="peer", listen=[],
+                                    connect=[f"tcp/127.0.0.1:{self.zenoh_port}"])
         if not self.wait_mode("TRACK", TRACK_TIMEOUT_S):
             raise RuntimeError(f"faults: the daemon did not start tracking within "
                                f"{TRACK_TIMEOUT_S:g} s: {self.stderr_tail()}")
@@ -181,15 +179,15 @@ class FaultRig:
     # --- shore side
 
     def put(self, what: str, payload: Any) -> None:
-        """Publish a shore command on ``uvms/<name>/cmd/<what>`` (bytes go as they are)."""
+        """Publish a shore command on ``uvms/<name>/cmd/<what>`` (``what``: target or mode;
+        bytes go as they are)."""
         data = payload if isinstance(payload, bytes) else json.dumps(payload).encode()
-        self.session.put(f"uvms/{self.cfg.name}/cmd/{what}", data)
+        self.session.put(self.keys[f"cmd/{what}"], data)
 
     def mode(self) -> str:
         """The daemon's mode from its status queryable ('' when it does not answer)."""
         with contextlib.suppress(Exception):
-            for reply in self.session.get(f"uvms/{self.cfg.name}/status",
-                                          timeout=1.0):
+            for reply in self.session.get(self.keys["status"], timeout=1.0):
                 if reply.ok is not None:
                     status = json.loads(reply.ok.payload.to_bytes())
                     return str((status.get("daemon") or {}).get("mode", ""))

@@ -67,7 +67,7 @@ class ControlStep:
         )
         self.rejoin_step[:] = 0.0
         for k, stale in enumerate((stale_position, stale_attitude)):
-            part = slice(3 * k, 3 * k + 3)
+            part = _PARTS[k]
             if stale:
                 if not self._stale[k]:
                     self._eta_held[part] = est.eta[part]
@@ -116,6 +116,7 @@ class ControlStep:
         return self.control(t, est, ref, slow, stale_position or stale_attitude)
 
 
+_PARTS = (slice(0, 3), slice(3, 6))  # position, attitude of eta (and their rates in nu)
 _add = np.add.reduce
 
 
