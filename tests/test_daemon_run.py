@@ -10,13 +10,13 @@ import os
 import signal
 import socket
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from uvmsd.bench.procs import spawn_daemon
 from uvmsd.cli import DEFAULT_CONFIG, main
 from uvmsd.config import load_config
 from uvmsd.daemon import Daemon, Executive, Notifier, RunOptions, rt
@@ -175,23 +175,13 @@ def test_daemon_notifies_ready_watchdog_status_stopping(cfg, tmp_path):
 # ---------------------------------------------------------------- signals (a real process)
 
 
-def _spawn(tmp_path, *args):
-    sock = tmp_path / "notify.sock"
-    listener = _notify_socket(sock)
-    listener.settimeout(60.0)
-    env = dict(os.environ, NOTIFY_SOCKET=str(sock), PYTHONPATH=str(ROOT))
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "uvmsd.cli", "run", "--json", "--no-telemetry", *args],
-        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )
-    while not listener.recv(4096).decode().startswith("READY=1"):
-        pass
-    listener.close()
-    return proc
+def _spawn(*args):
+    return spawn_daemon("--json", "--no-telemetry", *args, stdout=subprocess.PIPE,
+                        stderr=subprocess.PIPE)
 
 
-def test_sigterm_stops_cleanly_with_exit_0(tmp_path):
-    proc = _spawn(tmp_path, "--mission", "demo")
+def test_sigterm_stops_cleanly_with_exit_0():
+    proc = _spawn("--mission", "demo")
     time.sleep(0.3)
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=30)
@@ -202,8 +192,8 @@ def test_sigterm_stops_cleanly_with_exit_0(tmp_path):
     assert s["stop_s"] <= 0.5 + 0.01  # hold + ramp within 0.5 s of loop time
 
 
-def test_second_signal_aborts_at_once_with_the_safe_action(tmp_path):
-    proc = _spawn(tmp_path)
+def test_second_signal_aborts_at_once_with_the_safe_action():
+    proc = _spawn()
     proc.send_signal(signal.SIGINT)
     time.sleep(0.05)  # two pending SIGINTs would merge into one
     proc.send_signal(signal.SIGINT)

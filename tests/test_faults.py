@@ -6,16 +6,18 @@ beyond limits in the record or at the nodes, the record whole)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from uvmsd.bench import faults
 
 
 @pytest.mark.parametrize("which", list(faults.RUNS))
-def test_faults_behave_as_expected(which: str) -> None:
+def test_faults_behave_as_expected(which: str, tmp_path: Path) -> None:
     if which == "tlog" and not faults.tlog_path().exists():
         pytest.skip(f"the ArduSub logs are not beside the checkout ({faults.tlog_path()})")
-    r = faults.run(which)
+    r = faults.run(which, workdir=tmp_path)  # kept by pytest for a failure
     problems = r["problems"] + [f"{x['phase'].name}: {p}" for x in r["rows"]
                                 for p in x["problems"]]
     assert not problems, faults.table([r])

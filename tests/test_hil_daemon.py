@@ -9,11 +9,10 @@ from __future__ import annotations
 import json
 import socket
 import subprocess
-import time
 from pathlib import Path
 
 from uvmsd.bench.hil import HIL_CONFIG
-from uvmsd.bench.procs import free_port, read_event, spawn, stop
+from uvmsd.bench.procs import free_port, read_event, spawn, spawn_daemon, stop
 
 
 def test_daemon_reaches_the_reach_target_over_mavlink_and_can(tmp_path: Path) -> None:
@@ -27,10 +26,9 @@ def test_daemon_reaches_the_reach_target_over_mavlink_and_can(tmp_path: Path) ->
         text = text.replace("port: 29536", f"port: {can_port}")
         config = tmp_path / "hil.yaml"
         config.write_text(text)
-        daemon = spawn("run", "-c", str(config), "--scenario", "reach", "--no-telemetry",
-                       "--json", stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        daemon = spawn_daemon("-c", str(config), "--scenario", "reach", "--no-telemetry",
+                              "--json", stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         procs.append(daemon)
-        time.sleep(1.0)
         sim = spawn("sim-server", "-c", str(config), "--scenario", "reach", "--mavlink",
                     f"udpout:127.0.0.1:{mav_port}", "--can-port", str(can_port),
                     "--duration", "30", stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

@@ -3,11 +3,13 @@ behaviour checked against what the daemon did (the README faults table).
 
 A *run* is one session of the real daemon (``uvmsd run -c <temp HIL config> --mission demo
 --record DIR --json``: hardware backend, telemetry on zenoh loopback with shore commands on)
-against ``uvmsd sim-server`` (subprocesses). Between them, in this process so that faults can be
-switched while the daemon runs: the CAN hub (:class:`sim.canhub.CanHub`, frame loss, delay,
-reordering, a silent node, bus-off, restart) and a MAVLink proxy (:class:`sim.mavproxy.MavProxy`,
-loss, freeze, duplicates, reordering, NaN fields, a real ArduSub log in place of the vehicle).
-Shore commands (the fault reset, the command flood) go over a zenoh session of this process.
+against ``uvmsd sim-server`` (subprocesses). Between them, each in a child process driven
+from this one (:class:`sim.remote.Remote`) so that faults can be switched while the daemon
+runs and the buses never stall with this process (a test runner's garbage collection): the CAN
+hub (:class:`sim.canhub.CanHub`, frame loss, delay, reordering, a silent node, bus-off, restart)
+and a MAVLink proxy (:class:`sim.mavproxy.MavProxy`, loss, freeze, duplicates, reordering, NaN
+fields, a real ArduSub log in place of the vehicle). Shore commands (the fault reset, the
+command flood) go over a zenoh session of this process.
 
 A run is a list of :class:`Phase`: each clears the previous fault (CAN and MAVLink), waits
 ``SETTLE_S``, applies its own and lasts ``seconds`` more; its window starts at the clear, so
@@ -41,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from .hil import HIL_CONFIG
-from .procs import daemon_summary, free_port, read_event, spawn, stop
+from .procs import daemon_summary, free_port, read_event, spawn, spawn_daemon, stop
 from .soak import check_record, write_soak_config
 
 NAME = "faults"
@@ -68,13 +70,15 @@ def tlog_path() -> Path:
 # ------------------------------------------------------------------------------- the rig
 
 class FaultRig:
-    """The daemon and the sim-server (subprocesses), the CAN hub, the MAVLink proxy and a
-    zenoh session (this process), on free loopback ports; see the module doc."""
+    """The daemon and the sim-server (subprocesses), the CAN hub and the MAVLink proxy (child
+    processes) and a zenoh session (this process), on free loopback ports; see the module
+    doc."""
 
     def __init__(self, tmp: Path, config_path: str | os.PathLike[str] = HIL_CONFIG,
                  joint_timeout_ticks: int | None = None):
         from sim.canhub import CanHub
         from sim.mavproxy import MavProxy
+        from sim.remote import Remote
 
         from ..config import load_config
         from ..model import build_model
@@ -82,11 +86,11 @@ class FaultRig:
 
         self.tmp = tmp
         self.record = tmp / "records"
-        self.hub = CanHub(port=0).start()
+        self.hub = Remote(CanHub, port=0)
         self.can_port = self.hub.port
         self.mav_port = free_port(socket.SOCK_DGRAM)
         self.zenoh_port = free_port(socket.SOCK_STREAM)
-        self.proxy = MavProxy(self.mav_port).start()
+        self.proxy = Remote(MavProxy, daemon_port=self.mav_port)
         text = Path(config_path).read_text()
         if joint_timeout_ticks is not None:
             text = re.sub(r"joint_timeout_ticks:\s*\d+",
@@ -112,14 +116,14 @@ class FaultRig:
     # --- processes
 
     def start(self) -> None:
-        """Start the daemon, then (as on a vehicle) the simulated ODIN; wait for TRACK."""
+        """Start the daemon, then, once it is ready, (as on a vehicle) the simulated ODIN;
+        wait for TRACK."""
         from ..telemetry.session import open_session
 
         with open(self.out_path, "w") as out, open(self.err_path, "w") as err:
-            self.daemon = spawn("run", "-c", str(self.config), "--mission", "demo",
-                                "--duration", "3600", "--record", str(self.record), "--json",
-                                stdout=out, stderr=err)
-        time.sleep(1.0)
+            self.daemon = spawn_daemon("-c", str(self.config), "--mission", "demo",
+                                       "--duration", "3600", "--record", str(self.record),
+                                       "--json", stdout=out, stderr=err)
         self.start_sim()
         self.session = open_session(self.cfg.telemetry.zenoh, mode="peer", listen=[],
                                     connect=[f"tcp/127.0.0.1:{self.zenoh_port}"])
@@ -154,10 +158,11 @@ class FaultRig:
         """Stop the CAN hub (every client's TCP connection drops), start a new one on the
         same port ``down_s`` s later."""
         from sim.canhub import CanHub
+        from sim.remote import Remote
 
         self.hub.stop()
         time.sleep(down_s)
-        self.hub = CanHub(port=self.can_port).start()
+        self.hub = Remote(CanHub, port=self.can_port)
 
     def close(self) -> dict:
         """SIGTERM the daemon (STOPPING, exit 0) and stop everything; the daemon's summary."""
@@ -604,13 +609,16 @@ def _stats(rig: FaultRig) -> tuple[dict, dict]:
 
 def run(which: str, config_path: str | os.PathLike[str] = HIL_CONFIG,
         joint_timeout_ticks: int | None = None, log: Callable[[str], None] | None = None,
-        **options: Any) -> dict[str, Any]:
+        workdir: Path | None = None, **options: Any) -> dict[str, Any]:
     """One run of ``RUNS[which]`` (``options`` go to its phase list, e.g. the tlog
-    ``window``): its phases (Observed + problems) and the invariants."""
+    ``window``): its phases (Observed + problems) and the invariants. The config, record and
+    daemon output go to ``workdir`` when given (kept, e.g. for a failing test), else to a
+    temporary directory."""
     windows: list[tuple[str, int, int]] = []
     deltas: list[tuple[dict, dict]] = []
-    with tempfile.TemporaryDirectory(prefix=f"uvmsd-faults-{which}-") as tmp_s:
-        tmp = Path(tmp_s)
+    with contextlib.ExitStack() as stack:
+        tmp = workdir if workdir is not None else Path(stack.enter_context(
+            tempfile.TemporaryDirectory(prefix=f"uvmsd-faults-{which}-")))
         rig = FaultRig(tmp, config_path, joint_timeout_ticks)
         phases = RUNS[which](rig.cfg, **options)
         summary: dict = {}

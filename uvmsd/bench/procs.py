@@ -1,5 +1,6 @@
 """Subprocesses of the loopback benchmarks: `uvmsd` commands started with this checkout on the
-path, their JSON event lines read, stopped cleanly on any exit; free loopback ports."""
+path, the daemon waited for until it is ready (sd_notify), their JSON event lines read, stopped
+cleanly on any exit; free loopback ports."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import selectors
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -17,12 +19,39 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def spawn(*args: str, stdout: Any = subprocess.PIPE, stderr: Any = None) -> subprocess.Popen:
-    """``python -m uvmsd.cli ARGS`` in the checkout (text pipes)."""
-    env = dict(os.environ)
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    return subprocess.Popen([sys.executable, "-m", "uvmsd.cli", *args], env=env, cwd=ROOT,
+def spawn(*args: str, stdout: Any = subprocess.PIPE, stderr: Any = None,
+          env: dict[str, str] | None = None) -> subprocess.Popen:
+    """``python -m uvmsd.cli ARGS`` in the checkout (text pipes; ``env`` adds variables)."""
+    environ = dict(os.environ, **(env or {}))
+    environ["PYTHONPATH"] = str(ROOT) + os.pathsep + environ.get("PYTHONPATH", "")
+    return subprocess.Popen([sys.executable, "-m", "uvmsd.cli", *args], env=environ, cwd=ROOT,
                             stdout=stdout, stderr=stderr, text=True)
+
+
+def spawn_daemon(*args: str, stdout: Any = subprocess.PIPE, stderr: Any = None,
+                 timeout: float = 60.0) -> subprocess.Popen:
+    """``uvmsd run ARGS``, returned once it reports ``READY=1`` over sd_notify (its loop has
+    ticked: the backend is open and the joints are commanded), as systemd would see it. The
+    simulated ODIN must start after this: its MIT nodes are limp until the daemon puts them in
+    motor mode, and an arm powered first falls to its joint limits. Raises RuntimeError when
+    the daemon ends or is not ready within ``timeout`` s (it is killed then)."""
+    with tempfile.TemporaryDirectory(prefix="uvmsd-notify-") as tmp, \
+            socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as listener:
+        path = str(Path(tmp) / "notify.sock")
+        listener.bind(path)
+        listener.settimeout(0.2)
+        proc = spawn("run", *args, stdout=stdout, stderr=stderr, env={"NOTIFY_SOCKET": path})
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and proc.poll() is None:
+            try:
+                if listener.recv(4096).startswith(b"READY=1"):
+                    return proc  # later notifications go nowhere (counted by the daemon)
+            except TimeoutError:
+                continue
+    code = proc.poll()
+    stop(proc)
+    raise RuntimeError(f"uvmsd run {' '.join(args)}: not ready within {timeout:g} s "
+                       f"(exit code {code})")
 
 
 def read_event(proc: subprocess.Popen, event: str, timeout: float) -> dict:

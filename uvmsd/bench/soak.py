@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from .hil import HIL_CONFIG, with_ports
-from .procs import daemon_summary, free_port, read_event, spawn, stop
+from .procs import daemon_summary, free_port, read_event, spawn, spawn_daemon, stop
 
 NAME = "soak"
 HELP = "the daemon on the HIL loopback for M minutes, telemetry + recording: overruns, RSS, MCAP"
@@ -47,7 +47,6 @@ ROOT = Path(__file__).resolve().parents[2]
 WARMUP_S = 10.0  # s of samples ignored at the start (imports, zenoh, first MCAP file)
 RSS_GOAL_MB = 5.0
 OVERRUN_GOAL_PER_10K = 1.0
-SIM_DELAY_S = 1.0  # s between the daemon's start and the sim-server's (the daemon starts first)
 
 
 # ---------------------------------------------------------------------------------- config
@@ -218,12 +217,11 @@ def run(minutes: float = 10.0, config_path: str | os.PathLike[str] = HIL_CONFIG,
             config = write_soak_config(config_path, tmp / "soak.yaml", mav_port, can_port,
                                        free_port(socket.SOCK_STREAM))
             with open(out_path, "w") as out, open(err_path, "w") as err:
-                daemon = spawn("run", "-c", str(config), "--mission", "demo", "--duration",
-                                f"{duration:g}", "--record", str(record), "--json",
-                                stdout=out, stderr=err)
+                daemon = spawn_daemon("-c", str(config), "--mission", "demo", "--duration",
+                                      f"{duration:g}", "--record", str(record), "--json",
+                                      stdout=out, stderr=err)
             sampler = RssSampler(daemon.pid, sample_s)
             sampler.start()
-            time.sleep(SIM_DELAY_S)
             sim = spawn("sim-server", "-c", str(config), "--scenario", "reach", "--mavlink",
                          f"udpout:127.0.0.1:{mav_port}", "--can-port", str(can_port))
             read_event(sim, "ready", 60.0)
