@@ -50,6 +50,17 @@ STATUS_MIN_S = 0.1  # s between status publications on change
 REANCHOR_NS = 5_000_000_000  # re-map loop time onto the wall clock past this drift
 
 
+def log_offset_ns(t: float, now_ns: int) -> int:
+    """Wall-clock ns minus loop-time ns, for MCAP log times. The daemon's loop time is this
+    machine's CLOCK_MONOTONIC: then the offset is the clocks' own, exact however late the
+    record ``t`` (s) is drained (a publisher starved at start-up would otherwise shift every
+    log time by its lag). Another loop clock: its time ``t`` is taken as now (``now_ns``)."""
+    mono_ns = time.monotonic_ns()
+    if abs(int(t * 1e9) - mono_ns) <= REANCHOR_NS:
+        return time.time_ns() - mono_ns
+    return now_ns - int(t * 1e9)
+
+
 class _Decimator:
     """Passes times at most every ``1/rate_hz`` on average (a steady phase; resets on jumps)."""
 
@@ -181,7 +192,7 @@ class Publisher:
         if np.isfinite(last_t) and (
             self.offset_ns is None or abs(int(last_t * 1e9) + self.offset_ns - now_ns) > REANCHOR_NS
         ):
-            self.offset_ns = now_ns - int(last_t * 1e9)
+            self.offset_ns = log_offset_ns(last_t, now_ns)
         offset = self.offset_ns if self.offset_ns is not None else now_ns
         rows = state_dicts(seq, block)
         rec = self.recorder
