@@ -155,6 +155,35 @@ def test_track_to_hold_on_hold_command_and_back_with_a_plan(cfg, model):
     assert k.mode is Mode.TRACK
 
 
+def test_a_plan_is_refused_while_a_joint_lies_at_its_limit(cfg, model):
+    # an arm that fell before the daemon took it over: the mission (relative to the tool pose)
+    # would start at the limit; HOLD instead, with the reason, until the arm is clear of it
+    mission = load_mission("demo")
+    plan = lambda t0, p0, R0: mission_trajectory(mission, t0, p0, R0, cfg.loop.motion)  # noqa: E731
+    rig = Rig(cfg, model, plan=plan)
+    margin = cfg.control.joint_position_margin
+
+    def fallen(meas, t):
+        meas.joints.q[2] = model.q_min[2] + 0.5 * margin
+        return meas
+    rig.mutate = fallen
+    rig.to_hold()
+    k = rig.tick
+    rig.run(200)
+    assert k.mode is Mode.HOLD
+    refused = [f for _, kind, f in k.events if kind == "plan_refused"]
+    assert len(refused) == 1 and "joints [2]" in refused[0]["reason"]
+    k.command({"kind": "mode", "mode": "track"})  # still there: refused again
+    rig.run(1)
+    assert k.mode is Mode.HOLD
+    assert [kind for _, kind, _ in k.events][-2:] == ["plan_refused", "command_refused"]
+    rig.mutate = None  # the arm is clear of its limits: the operator starts the mission
+    rig.run(1)
+    k.command({"kind": "mode", "mode": "track"})
+    rig.run(1)
+    assert k.mode is Mode.TRACK
+
+
 def test_commands_refused_where_they_make_no_sense(cfg, model):
     rig = Rig(cfg, model)
     rig.run(1)

@@ -228,7 +228,7 @@ class DaemonTick:
             step.restart()
             if self.plan is not None and self._plan_on_capture:
                 self._plan_on_capture = False
-                self._start_plan(t, data.p_e, data.R_e)
+                self._start_plan(t, data.p_e, data.R_e, est.q)
         ref = self.path.sample(t, self.ref)
         if not (finite(ref.p) and finite(ref.R) and finite(ref.v) and finite(ref.a)):
             self.flags |= Flag.NON_FINITE
@@ -342,10 +342,21 @@ class DaemonTick:
         self.path = Hold(np.array(p, float), np.array(R, float))
         self.path_end = math.inf
 
-    def _start_plan(self, t: float, p: np.ndarray, R: np.ndarray) -> None:
+    def _start_plan(self, t: float, p: np.ndarray, R: np.ndarray, q: np.ndarray) -> bool:
+        """Start the plan (mission or scenario) from the tool pose ``(p, R)``, unless a joint
+        ``q`` lies within the soft-limit margin of its limit: a mission is relative to where
+        the tool is, so from there it would run into the limit (an arm that fell before the
+        daemon took it over); then stay in HOLD with a ``plan_refused`` event."""
+        m, margin = self.model, self.settings.joint_position_margin
+        near = np.flatnonzero((q - m.q_min < margin) | (m.q_max - q < margin))
+        if near.size:
+            self.events.append((t, "plan_refused", {
+                "reason": f"joints {near.tolist()} within {margin:g} rad of their limits "
+                          "(control.joint_position_margin)", "q": q.tolist()}))
+            return False
         self.path = self.plan(t, p.copy(), R.copy())
         self.path_end = float(getattr(self.path, "end", math.inf))
-        self._go(Mode.TRACK, t, "plan")
+        return self._go(Mode.TRACK, t, "plan")
 
     def _begin_stop(self, t: float, reason: str) -> None:
         mode = self.modes.mode
@@ -381,8 +392,8 @@ class DaemonTick:
                 ok = mode is Mode.HOLD
         elif (kind == "mode" and cmd.get("mode") == "track" and mode is Mode.HOLD
               and self.plan is not None):
-            self._start_plan(t, self.ref.p, self.ref.R)
-            ok = True
+            est = self.step.estimate
+            ok = est is not None and self._start_plan(t, self.ref.p, self.ref.R, est.q)
         if not ok:
             self.refused_commands += 1
             self.events.append((t, "command_refused", {"command": repr(cmd)[:200],
