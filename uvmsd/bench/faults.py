@@ -620,9 +620,9 @@ def run(which: str, config_path: str | os.PathLike[str] = HIL_CONFIG,
         tmp = workdir if workdir is not None else Path(stack.enter_context(
             tempfile.TemporaryDirectory(prefix=f"uvmsd-faults-{which}-")))
         rig = FaultRig(tmp, config_path, joint_timeout_ticks)
-        phases = RUNS[which](rig.cfg, **options)
         summary: dict = {}
         try:
+            phases = RUNS[which](rig.cfg, **options)
             rig.start()
             for ph in phases:
                 if log is not None:
