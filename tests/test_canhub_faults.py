@@ -5,6 +5,7 @@ loopback, seeded draws; time bounds only from below (a delivery is never early).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import signal
@@ -213,6 +214,22 @@ def _drive(joints: CanJoints, cond: Callable[[], bool], timeout: float = 5.0,
     return cond()
 
 
+@contextlib.contextmanager
+def _in_motor_mode(hub: CanHub) -> Iterator[tuple[CanJoints, Responder]]:
+    """The driver and scripted nodes on ``hub``, past its grace, every joint in motor mode."""
+    cfg = _cfg(hub.port)
+    joints = CanJoints(cfg)
+    joints.open()
+    nodes = Responder(cfg)
+    try:
+        time.sleep(2 * hub.grace_s)
+        assert joints.start(wait_s=3.0) == []
+        yield joints, nodes
+    finally:
+        joints.close()
+        nodes.close()
+
+
 def _stamps(joints: CanJoints) -> np.ndarray:
     stamp = np.zeros(joints.n)
     joints.copy_state(np.zeros(joints.n), np.zeros(joints.n), np.zeros(joints.n), stamp)
@@ -246,63 +263,46 @@ def test_bus_off_reaches_the_driver_and_blocks_the_bus_for_its_duration():
 def test_the_driver_rejoins_a_restarted_hub_and_its_joints_reenter_motor_mode():
     hub = CanHub(port=0).start()
     port = hub.port
-    cfg = _cfg(port)
-    joints = CanJoints(cfg)
-    joints.open()
-    nodes = Responder(cfg)
     try:
-        time.sleep(2 * hub.grace_s)
-        assert joints.start(wait_s=3.0) == []
-        assert _drive(joints, lambda: joints.counters["replies"] > 50)
-        hub.stop()  # every TCP connection drops
-        assert _drive(joints, lambda: not joints.bus_ok[0] and not nodes.links[0].ok)
-        assert wait_for(lambda: joints.counters["bus_failures"] >= 1)  # counted by the link
-        # the failed buses' receive threads are gone (none spins on the dead socket)
-        assert wait_for(lambda: not any(t.name.startswith("can-rx") for t in
-                                        threading.enumerate()))
-        cpu0, t0 = time.process_time(), time.monotonic()
-        time.sleep(0.5)  # both re-open every 0.5 s meanwhile
-        assert time.process_time() - cpu0 < 0.5 * (time.monotonic() - t0)
-        assert joints.send_torques(np.ones(6)) is False  # fails fast, never raises
-        hub = CanHub(port=port).start()
-        t_restart = time.monotonic()
-        assert _drive(joints, lambda: joints.counters["reconnects"] >= 1
-                      and nodes.links[0].reconnects >= 1 and joints.in_motor_mode.all()
-                      and (_stamps(joints) > t_restart).all())
-        assert joints.bus_ok == [True]
-        assert all(abs(t - 1.0) < 0.02 for ts in nodes.tau_ff.values() for t in ts)
+        with _in_motor_mode(hub) as (joints, nodes):
+            assert _drive(joints, lambda: joints.counters["replies"] > 50)
+            hub.stop()  # every TCP connection drops
+            assert _drive(joints, lambda: not joints.bus_ok[0] and not nodes.links[0].ok)
+            assert wait_for(lambda: joints.counters["bus_failures"] >= 1)  # counted by the link
+            # the failed buses' receive threads are gone (none spins on the dead socket)
+            assert wait_for(lambda: not any(t.name.startswith("can-rx") for t in
+                                            threading.enumerate()))
+            cpu0, t0 = time.process_time(), time.monotonic()
+            time.sleep(0.5)  # both re-open every 0.5 s meanwhile
+            assert time.process_time() - cpu0 < 0.5 * (time.monotonic() - t0)
+            assert joints.send_torques(np.ones(6)) is False  # fails fast, never raises
+            hub = CanHub(port=port).start()
+            t_restart = time.monotonic()
+            assert _drive(joints, lambda: joints.counters["reconnects"] >= 1
+                          and nodes.links[0].reconnects >= 1 and joints.in_motor_mode.all()
+                          and (_stamps(joints) > t_restart).all())
+            assert joints.bus_ok == [True]
+            assert all(abs(t - 1.0) < 0.02 for ts in nodes.tau_ff.values() for t in ts)
     finally:
-        joints.close()
-        nodes.close()
         hub.stop()
 
 
 def test_a_silent_joint_leaves_motor_mode_and_reenters_when_it_answers_again():
-    with CanHub(port=0) as hub:
-        cfg = _cfg(hub.port)
-        joints = CanJoints(cfg)
-        joints.open()
-        nodes = Responder(cfg)
-        try:
-            time.sleep(2 * hub.grace_s)
-            assert joints.start(wait_s=3.0) == []
-            hub.set_faults(HubFaults(silent_nodes=frozenset({3})))  # joint index 2
-            assert _drive(joints, lambda: not joints.in_motor_mode[2])
-            last = _stamps(joints)[2]
-            assert time.monotonic() - last >= MOTOR_MODE_LOST_S
-            assert joints.counters["motor_mode_lost"] == 1
-            _drive(joints, lambda: False, timeout=0.1)
-            assert _stamps(joints)[2] == last and not joints.in_motor_mode[2]  # stale
-            assert joints.in_motor_mode[[0, 1, 3, 4, 5]].all()
-            assert hub.fault_silenced > 0
-            hub.set_faults(HubFaults())
-            t_back = time.monotonic()
-            assert _drive(joints, lambda: joints.in_motor_mode[2]
-                          and _stamps(joints)[2] > t_back)
-            assert joints.in_motor_mode.all()
-        finally:
-            joints.close()
-            nodes.close()
+    with CanHub(port=0) as hub, _in_motor_mode(hub) as (joints, nodes):
+        hub.set_faults(HubFaults(silent_nodes=frozenset({3})))  # joint index 2
+        assert _drive(joints, lambda: not joints.in_motor_mode[2])
+        last = _stamps(joints)[2]
+        assert time.monotonic() - last >= MOTOR_MODE_LOST_S
+        assert joints.counters["motor_mode_lost"] == 1
+        _drive(joints, lambda: False, timeout=0.1)
+        assert _stamps(joints)[2] == last and not joints.in_motor_mode[2]  # stale
+        assert joints.in_motor_mode[[0, 1, 3, 4, 5]].all()
+        assert hub.fault_silenced > 0
+        hub.set_faults(HubFaults())
+        t_back = time.monotonic()
+        assert _drive(joints, lambda: joints.in_motor_mode[2]
+                      and _stamps(joints)[2] > t_back)
+        assert joints.in_motor_mode.all()
 
 
 def test_the_simulated_nodes_rejoin_a_restarted_hub_and_record_the_largest_torque():

@@ -71,6 +71,17 @@ class Rig:
         return self
 
 
+def _started(cfg, model, start: str, ticks: int) -> Rig:
+    """A rig in HOLD, or (``start`` TRACK) ``ticks`` into a 5 cm move of the tool."""
+    rig = Rig(cfg, model).to_hold()
+    k = rig.tick
+    if start == "TRACK":
+        k.command({"kind": "target", "p": (k.ref.p + 0.05).tolist(), "R": k.ref.R.tolist()})
+        rig.run(ticks)
+        assert k.mode is Mode.TRACK
+    return rig
+
+
 def _copy(m: Measurements) -> Measurements:
     v, j = m.vehicle, m.joints
     return Measurements(
@@ -211,12 +222,8 @@ def _stale_joint(j: int, ticks: int):
 
 @pytest.mark.parametrize("start", ["HOLD", "TRACK"])
 def test_stale_joint_faults_with_damping_on_fresh_joints(cfg, model, start):
-    rig = Rig(cfg, model).to_hold()
+    rig = _started(cfg, model, start, 50)
     k = rig.tick
-    if start == "TRACK":
-        k.command({"kind": "target", "p": (k.ref.p + 0.05).tolist(), "R": k.ref.R.tolist()})
-        rig.run(50)
-        assert k.mode is Mode.TRACK
     n = cfg.loop.watchdog.joint_timeout_ticks
     rig.mutate = _stale_joint(2, n)  # exactly at the limit: still fresh
     rig.run(1)
@@ -379,11 +386,8 @@ def test_vehicle_estimate_reset_holds_the_tool_where_it_now_is(cfg, model):
 
 @pytest.mark.parametrize("start", ["HOLD", "TRACK"])
 def test_stop_holds_then_ramps_to_the_safe_action_within_half_a_second(cfg, model, start):
-    rig = Rig(cfg, model).to_hold()
+    rig = _started(cfg, model, start, 100)
     k = rig.tick
-    if start == "TRACK":
-        k.command({"kind": "target", "p": (k.ref.p + 0.05).tolist(), "R": k.ref.R.tolist()})
-        rig.run(100)
     k.request_stop("SIGTERM")
     rig.run(1)
     assert k.mode is Mode.STOPPING and k.mode_before_stop is Mode[start]
