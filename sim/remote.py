@@ -83,8 +83,12 @@ class Remote:
         self._sock = ours
         self._conn = Connection(ours.fileno())
         self._name = getattr(factory, "__name__", str(factory))
-        self._conn.send((factory, kwargs, attrs))
-        self.attrs: dict[str, Any] = self._reply(START_TIMEOUT_S, "start")
+        try:
+            self._conn.send((factory, kwargs, attrs))
+            self.attrs: dict[str, Any] = self._reply(START_TIMEOUT_S, "start")
+        except BaseException:
+            self.stop()
+            raise
         for a, v in self.attrs.items():
             setattr(self, a, v)
 

@@ -279,11 +279,12 @@ def test_telemetry_config_errors_name_the_key(text: str, where: str) -> None:
 def test_log_times_are_when_the_tick_happened_however_late_the_drain() -> None:
     from uvmsd.telemetry.publisher import log_offset_ns
 
-    # a record of the daemon's loop (CLOCK_MONOTONIC) drained 3 s late: its log time is the
+    # a record of the daemon's loop (CLOCK_MONOTONIC) drained 3 or 30 s late: its log time is the
     # wall-clock moment of the tick, not the drain's
-    t = time.monotonic() - 3.0
-    log_ns = int(t * 1e9) + log_offset_ns(t, time.time_ns())
-    assert abs(log_ns - (time.time_ns() - 3_000_000_000)) < 50_000_000
-    # another loop clock (a simulation's, from 0 s): its newest time is mapped onto now
-    now_ns = time.time_ns()
-    assert int(12.5 * 1e9) + log_offset_ns(12.5, now_ns) == now_ns
+    for late in (3.0, 30.0):
+        t = time.monotonic() - late
+        log_ns = int(t * 1e9) + log_offset_ns(t, time.time_ns())
+        assert abs(log_ns - (time.time_ns() - int(late * 1e9))) < 50_000_000
+    # another loop clock (here one ahead of CLOCK_MONOTONIC): its newest time is mapped onto now
+    now_ns, t = time.time_ns(), time.monotonic() + 1000.0
+    assert int(t * 1e9) + log_offset_ns(t, now_ns) == now_ns

@@ -48,6 +48,7 @@ READ_LIMIT = 4096  # records per drain at most
 SCENE_PERIOD_S = 1.0
 STATUS_MIN_S = 0.1  # s between status publications on change
 REANCHOR_NS = 5_000_000_000  # re-map loop time onto the wall clock past this drift
+MONOTONIC_LAG_NS = 60_000_000_000  # a loop time this far behind CLOCK_MONOTONIC is of that clock
 
 
 def log_offset_ns(t: float, now_ns: int) -> int:
@@ -56,7 +57,7 @@ def log_offset_ns(t: float, now_ns: int) -> int:
     record ``t`` (s) is drained (a publisher starved at start-up would otherwise shift every
     log time by its lag). Another loop clock: its time ``t`` is taken as now (``now_ns``)."""
     mono_ns = time.monotonic_ns()
-    if abs(int(t * 1e9) - mono_ns) <= REANCHOR_NS:
+    if 0 <= mono_ns - int(t * 1e9) <= MONOTONIC_LAG_NS:
         return time.time_ns() - mono_ns
     return now_ns - int(t * 1e9)
 
