@@ -48,20 +48,15 @@ def _serve(conn: Connection) -> None:
             name, args, kw = call
             try:
                 result = getattr(obj, name)(*args, **kw)
-                reply = (True, result if _picklable(result) else repr(result))
             except Exception as e:  # a bad argument is the caller's error, not the child's
-                reply = (False, f"{type(e).__name__}: {e}")
-            conn.send(reply)
+                conn.send((False, f"{type(e).__name__}: {e}"))
+                continue
+            try:
+                conn.send((True, result))  # pickled whole before anything is written
+            except (pickle.PicklingError, TypeError, AttributeError):
+                conn.send((True, repr(result)))
     finally:
         obj.stop()
-
-
-def _picklable(x: Any) -> bool:
-    try:
-        pickle.dumps(x)
-    except Exception:
-        return False
-    return True
 
 
 class Remote:
