@@ -6,16 +6,20 @@ from __future__ import annotations
 import numpy as np
 
 from uvmsd.bench import soak
+from uvmsd.config import load_config
 
 
-def test_soak_config_patches_ports_and_telemetry() -> None:
-    text = soak.HIL_CONFIG.read_text()
-    out = soak.soak_config_text(text, 40001, 40002, 40003)
-    assert 'url: "udpin:127.0.0.1:40001"' in out
-    assert "port: 40002" in out and "port: 29536" not in out
-    assert ("telemetry: {enabled: true, zenoh: {listen: [tcp/127.0.0.1:40003], "
-            "multicast_scouting: false}}\n") in out
-    assert out.count("telemetry:") == text.count("telemetry:")
+def test_soak_config_lays_ports_and_telemetry_over_the_hil_config(tmp_path) -> None:
+    out = soak.write_soak_config(soak.HIL_CONFIG, tmp_path / "soak.yaml", 40001, 40002, 40003,
+                                 joint_timeout_ticks=7)
+    cfg, base = load_config(out), load_config(soak.HIL_CONFIG)
+    assert cfg.backend.mavlink.url == "udpin:127.0.0.1:40001"
+    assert [b.port for b in cfg.backend.can.buses] == [40002] * len(base.backend.can.buses)
+    assert cfg.telemetry.zenoh.listen == ("tcp/127.0.0.1:40003",)
+    assert not cfg.telemetry.zenoh.multicast_scouting and not cfg.telemetry.commands.enabled
+    assert cfg.loop.watchdog.joint_timeout_ticks == 7
+    assert cfg.backend.kind == base.backend.kind == "hardware"
+    assert len(cfg.manipulator.links) == len(base.manipulator.links)
 
 
 def test_rss_growth_windows() -> None:

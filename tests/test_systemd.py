@@ -23,7 +23,9 @@ def _unit(name: str) -> configparser.ConfigParser:
 def test_daemon_unit_has_notify_watchdog_limits_and_hardening():
     s = _unit("uvmsd.service")["Service"]
     assert s["Type"] == "notify"
-    assert s["ExecStart"] == "uvmsd run -c /etc/uvmsd/uvmsd.yaml"
+    assert s["ExecStart"] == "uvmsd run -c /etc/uvmsd/uvmsd.yaml --record /var/log/uvmsd"
+    assert s["LogsDirectory"] == "uvmsd"  # /var/log/uvmsd, the one writable place it records to
+    assert s["KillMode"] == "mixed"  # SIGTERM to the daemon; it stops its telemetry child
     assert s["Restart"] == "on-failure"
     assert float(s["WatchdogSec"].rstrip("s")) > 0
     assert int(s["LimitRTPRIO"]) >= 80  # loop.realtime.priority default
@@ -36,7 +38,8 @@ def test_daemon_unit_has_notify_watchdog_limits_and_hardening():
 def test_sim_unit_runs_the_sim_server():
     s = _unit("uvmsd-sim.service")["Service"]
     assert s["ExecStart"].startswith("uvmsd sim-server")
-    assert _unit("uvmsd-sim.service")["Unit"]["Before"] == "uvmsd.service"
+    unit = _unit("uvmsd-sim.service")["Unit"]
+    assert "uvmsd.service" in unit["After"].split() and "Before" not in unit  # the daemon first
 
 
 @pytest.mark.skipif(shutil.which("systemd-analyze") is None,

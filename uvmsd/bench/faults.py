@@ -28,7 +28,6 @@ import contextlib
 import json
 import math
 import os
-import re
 import socket
 import subprocess
 import sys
@@ -91,14 +90,9 @@ class FaultRig:
         self.mav_port = free_port(socket.SOCK_DGRAM)
         self.zenoh_port = free_port(socket.SOCK_STREAM)
         self.proxy = Remote(MavProxy, daemon_port=self.mav_port)
-        text = Path(config_path).read_text()
-        if joint_timeout_ticks is not None:
-            text = re.sub(r"joint_timeout_ticks:\s*\d+",
-                          f"joint_timeout_ticks: {joint_timeout_ticks}", text)
-        base = tmp / "base.yaml"
-        base.write_text(text)
-        self.config = write_soak_config(base, tmp / "faults.yaml", self.mav_port, self.can_port,
-                                        self.zenoh_port, commands=True)
+        self.config = write_soak_config(config_path, tmp / "faults.yaml", self.mav_port,
+                                        self.can_port, self.zenoh_port, commands=True,
+                                        joint_timeout_ticks=joint_timeout_ticks)
         self.cfg = load_config(self.config)
         self.keys = keys(self.cfg.name)
         self.tau_max = np.asarray(build_model(self.cfg.plant).tau_max, float)

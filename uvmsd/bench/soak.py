@@ -4,8 +4,8 @@ telemetry (zenoh on a free loopback port) and MCAP recording, its resident memor
 Set-up, three processes on loopback as in ``tests/test_hil_daemon.py``: ``uvmsd canhub`` (free
 port), then the DAEMON (``uvmsd run -c <temp config> --mission demo --duration <60 M> --record
 <tmp> --json``; the temp config is ``config/odin-hil.yaml``, or ``-c``, with the MAVLink port,
-the CAN port and ``telemetry: {enabled: true, zenoh: {listen: [tcp/127.0.0.1:PORT],
-multicast_scouting: false}}`` patched in), then ``uvmsd sim-server --scenario reach``.
+the CAN port and zenoh on a free port laid over it: :func:`soak_config_text`), then
+``uvmsd sim-server --scenario reach``.
 
 While the daemon runs its ``VmRSS`` (``/proc/<pid>/status``) is sampled every second, and the
 sum over its children (the telemetry publisher, the multiprocessing resource tracker) with it.
@@ -24,7 +24,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import re
 import signal
 import socket
 import subprocess
@@ -37,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from .hil import HIL_CONFIG, with_ports
+from .hil import HIL_CONFIG
 from .procs import daemon_summary, free_port, read_event, spawn, spawn_daemon, stop
 
 NAME = "soak"
@@ -51,49 +50,40 @@ OVERRUN_GOAL_PER_10K = 1.0
 
 # ---------------------------------------------------------------------------------- config
 
-_TELEMETRY_BLOCK = re.compile(r"^telemetry:[^\n]*\n(?:(?:[ \t]+[^\n]*)?\n)*?(?=\S|\Z)", re.M)
-
-
-def soak_config_text(text: str, mavlink_port: int, can_port: int, zenoh_port: int,
-                     commands: bool = False) -> str:
-    """``text`` (a HIL config) with the daemon's MAVLink ``udpin`` port, every socketcand bus on
-    ``can_port`` and the telemetry section replaced by zenoh on ``zenoh_port`` only (with shore
-    commands on when ``commands``)."""
-    text, n = re.subn(r'(url:\s*")udpin:[^"]*(")', rf"\g<1>udpin:127.0.0.1:{mavlink_port}\g<2>",
-                      text)
-    if n != 1:
-        raise ValueError("soak: the config has no (single) backend.mavlink.url udpin line")
-    text = re.sub(r"(interface:\s*socketcand\b[^\n}]*?\bport:\s*)\d+", rf"\g<1>{can_port}", text)
-    extra = ", commands: {enabled: true}" if commands else ""
-    block = ("telemetry: {enabled: true, zenoh: {listen: [tcp/127.0.0.1:"
-             f"{zenoh_port}], multicast_scouting: false}}{extra}}}\n")
-    text, n = _TELEMETRY_BLOCK.subn(block.replace("\\", "\\\\"), text, count=1)
-    if n == 0:
-        text = text.rstrip("\n") + "\n\n" + block
-    return text
+def soak_config_text(base: str | os.PathLike[str], cfg: Any, mavlink_port: int, can_port: int,
+                     zenoh_port: int, commands: bool = False,
+                     joint_timeout_ticks: int | None = None) -> str:
+    """An overlay (``extends:`` the config file ``base``, whose parsed config is ``cfg``): the
+    daemon's MAVLink ``udpin`` port, every socketcand bus on ``can_port`` (the whole bus list:
+    an overlay replaces lists), zenoh on ``zenoh_port`` only with multicast scouting off (and
+    shore commands on when ``commands``), and ``joint_timeout_ticks`` when given. JSON, which
+    YAML reads."""
+    buses = [{"name": b.name, "interface": b.interface, "channel": b.channel, "host": b.host,
+              "port": can_port if b.interface == "socketcand" else b.port, "bitrate": b.bitrate}
+             for b in cfg.backend.can.buses]
+    telemetry: dict[str, Any] = {"enabled": True, "zenoh": {
+        "listen": [f"tcp/127.0.0.1:{zenoh_port}"], "multicast_scouting": False}}
+    if commands:
+        telemetry["commands"] = {"enabled": True}
+    overlay: dict[str, Any] = {
+        "extends": os.path.abspath(base),
+        "backend": {"mavlink": {"url": f"udpin:127.0.0.1:{mavlink_port}"},
+                    "can": {"buses": buses}},
+        "telemetry": telemetry,
+    }
+    if joint_timeout_ticks is not None:
+        overlay["loop"] = {"watchdog": {"joint_timeout_ticks": joint_timeout_ticks}}
+    return json.dumps(overlay, indent=1) + "\n"
 
 
 def write_soak_config(base: str | os.PathLike[str], out: Path, mavlink_port: int,
-                      can_port: int, zenoh_port: int, commands: bool = False) -> Path:
-    """Write the patched config to ``out`` and check it loads as :func:`hil.with_ports` of the
-    base config with zenoh on ``zenoh_port`` (ValueError when a patch did not take)."""
+                      can_port: int, zenoh_port: int, commands: bool = False,
+                      joint_timeout_ticks: int | None = None) -> Path:
+    """Write :func:`soak_config_text` of the config file ``base`` to ``out``; return ``out``."""
     from ..config import load_config
 
-    out.write_text(soak_config_text(Path(base).read_text(), mavlink_port, can_port, zenoh_port,
-                                    commands))
-    url = f"udpin:127.0.0.1:{mavlink_port}"
-    expected = with_ports(load_config(base), url, can_port).backend
-    got = load_config(out)
-    def ports(backend: Any) -> tuple:
-        return backend.mavlink.url, [(b.name, b.interface, b.host, b.port)
-                                     for b in backend.can.buses]
-
-    if ports(got.backend) != ports(expected):  # (config sections compare by identity)
-        raise ValueError(f"soak: {out}: the backend ports were not patched as expected")
-    z = got.telemetry.zenoh
-    if not got.telemetry.enabled or z.listen != (f"tcp/127.0.0.1:{zenoh_port}",) \
-            or z.multicast_scouting or got.telemetry.commands.enabled != commands:
-        raise ValueError(f"soak: {out}: the telemetry section was not patched as expected")
+    out.write_text(soak_config_text(base, load_config(base), mavlink_port, can_port, zenoh_port,
+                                    commands, joint_timeout_ticks))
     return out
 
 

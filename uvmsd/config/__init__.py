@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 import os
 
-from uvmsd.config.engine import Issue, Section, array, param, parse_yaml, section
+from uvmsd.config.engine import Issue, Section, array, param, parse_yaml, read_text, section
 from uvmsd.config.schema import (
     DH,
     BackendConfig,
@@ -75,12 +75,4 @@ def parse_config(text: str, filename: str) -> Config:
 def load_config(path: str | os.PathLike[str]) -> Config:
     """Read and parse a config file; raise ConfigError listing every problem."""
     filename = os.fspath(path)
-    try:
-        with open(filename, encoding="utf-8") as f:
-            text = f.read()
-    except (OSError, UnicodeDecodeError) as e:
-        reason = getattr(e, "strerror", None) or str(e)
-        raise ConfigError(
-            [f"{filename}:1: expected a readable UTF-8 YAML file, found {reason}"]
-        ) from None
-    return parse_config(text, filename)
+    return parse_config(read_text(filename), filename)

@@ -15,6 +15,7 @@ import contextlib
 import dataclasses
 import functools
 import math
+import os
 import types
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -62,6 +63,12 @@ class Section:
 
     def validate(self) -> Iterator[Issue]:
         """Yield cross-field problems; runs once every field has the right type and bounds."""
+        return iter(())
+
+    def fits(self, against: Any) -> Iterator[Issue]:
+        """Yield the problems of this section against another file's contents (``against`` of
+        :func:`parse_yaml`: for scenarios and missions, the Config they run with: joint counts
+        and limits). Runs after :meth:`validate`, only when ``against`` is given."""
         return iter(())
 
 
@@ -125,27 +132,70 @@ def shipped_names(folder: Path) -> list[str]:
     return sorted(p.stem for p in folder.glob("*.yaml"))
 
 
-def load_named(cls: type[T], folder: Path, name_or_path: str, what: str) -> T:
+def read_text(path: str | os.PathLike[str], what: str = "a readable UTF-8 YAML file") -> str:
+    """The text of ``path``; ConfigError ``PATH:1: expected <what>, found <reason>`` when it
+    cannot be read (missing, a directory, not UTF-8)."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            return f.read()
+    except (OSError, UnicodeDecodeError) as e:
+        reason = getattr(e, "strerror", None) or str(e)
+        raise ConfigError([f"{os.fspath(path)}:1: expected {what}, found {reason}"]) from None
+
+
+def load_named(cls: type[T], folder: Path, name_or_path: str, what: str,
+               against: Any = None) -> T:
     """Parse section ``cls`` from a file shipped in ``folder`` by name, or from a path; its
-    ``name`` field (not a YAML key) becomes the file's stem."""
+    ``name`` field (not a YAML key) becomes the file's stem. ``against``: see
+    :func:`parse_yaml`."""
     path = Path(name_or_path)
     if not path.suffix:
         path = folder / f"{name_or_path}.yaml"
     if not path.exists():
         known = ", ".join(shipped_names(folder)) or "none"
         raise ConfigError([f"{path}: no such {what} (shipped: {known})"])
-    value = parse_yaml(cls, path.read_text(), str(path))
+    value = parse_yaml(cls, read_text(path), str(path), against)
     object.__setattr__(value, "name", path.stem)
     return value
 
 
-def parse_yaml(cls: type[T], text: str, filename: str) -> T:
-    """Parse ``text`` (YAML) into section ``cls``; raise ConfigError listing every problem."""
-    ctx = _Ctx(filename)
+def parse_yaml(cls: type[T], text: str, filename: str, against: Any = None) -> T:
+    """Parse ``text`` (YAML) into section ``cls``; raise ConfigError listing every problem.
+
+    The file may name another one to build on with a top-level ``extends: FILE`` (relative to
+    the directory of ``filename``, or absolute; the base may extend another in turn). The file
+    is then laid over its base: a mapping written in both (a section such as ``loop`` or
+    ``backend.mavlink``) is merged key by key, recursively; anything else written in the file
+    (a number, a string, null, a list such as ``backend.can.buses`` or ``manipulator.links``)
+    replaces the base's value whole. A key cannot be removed, only given another value. Every
+    problem still names the file and line where its key was written, in the file or in a base.
+
+    ``against`` (e.g. the :class:`~uvmsd.config.Config` a scenario will run with) is passed to
+    every section's :meth:`Section.fits`, so a file written for a plant is checked against it.
+    """
+    ctx = _Ctx(filename, against)
     try:
-        root = yaml.compose(text, Loader=yaml.SafeLoader)
+        root = _resolve(_compose(text, filename), filename, (), ctx)
+        value = _section(cls, root, "", ctx, _line(root))
     except RecursionError:
         raise ConfigError([f"{filename}:1: expected valid YAML, found nesting too deep"]) from None
+    if ctx.problems:
+        raise ConfigError([text for _, text in sorted(ctx.problems, key=lambda p: p[0])])
+    return value
+
+
+EXTENDS = "extends"
+"""The top-level key naming the file a file builds on (see :func:`parse_yaml`)."""
+
+
+def _compose(text: str, filename: str) -> MappingNode | Node:
+    """The YAML node tree of ``text`` (an empty mapping for an empty file), its marks naming
+    ``filename``; a syntax error is a ConfigError with its line."""
+    loader = None
+    try:
+        loader = yaml.SafeLoader(text)  # checks the characters already
+        loader.name = filename  # the marks of every node carry it: problems name their file
+        root = loader.get_single_node()
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None) or getattr(e, "context_mark", None)
         if mark is not None:
@@ -155,29 +205,100 @@ def parse_yaml(cls: type[T], text: str, filename: str) -> T:
         what = getattr(e, "problem", None) or str(e).splitlines()[0]
         message = f"{filename}:{line}: expected valid YAML, found a syntax error ({what})"
         raise ConfigError([message]) from None
-    if root is None:
-        root = MappingNode(_TAG + "map", [])
-    value = _section(cls, root, "", ctx, _line(root))
-    if ctx.problems:
-        raise ConfigError([text for _, text in sorted(ctx.problems, key=lambda p: p[0])])
-    return value
+    finally:
+        if loader is not None:
+            loader.dispose()
+    return MappingNode(_TAG + "map", []) if root is None else root
+
+
+def _resolve(root: Node, filename: str, chain: tuple[str, ...], ctx: _Ctx) -> Node:
+    """``root`` laid over the file its ``extends`` names (recursively); ``chain`` holds the
+    real paths of the files extending this one (a cycle is a problem, not a recursion)."""
+    if not isinstance(root, MappingNode):
+        return root
+    hits = [(k, v) for k, v in root.value if _scalar_tag(k) == "str" and k.value == EXTENDS]
+    if not hits:
+        return root
+    own = MappingNode(root.tag, [(k, v) for k, v in root.value if (k, v) not in hits],
+                      root.start_mark, root.end_mark, root.flow_style)
+    key, value = hits[0]
+    if len(hits) > 1:
+        again = f"a repeat (first on line {_line(key).line})"
+        ctx.expected(_line(hits[1][0]), EXTENDS, "each key once", again)
+        return own
+    if _scalar_tag(value) != "str" or not value.value:
+        ctx.expected(_line(value), EXTENDS, "a file name (relative to this file)", _describe(value))
+        return own
+    base = os.path.normpath(os.path.join(os.path.dirname(filename), value.value))
+    chain = (*chain, os.path.realpath(filename))
+    if os.path.realpath(base) in chain:
+        files = [*chain[chain.index(os.path.realpath(base)):], os.path.realpath(base)]
+        cycle = " -> ".join(os.path.relpath(f) for f in files)
+        ctx.expected(_line(value), EXTENDS, "a file that does not extend itself",
+                     f"a cycle ({cycle})")
+        return own
+    try:
+        text = read_text(base)
+    except ConfigError as e:
+        reason = e.problems[0].split(", found ", 1)[-1]
+        ctx.expected(_line(value), EXTENDS, "a readable UTF-8 YAML file", f"{reason} ({base})")
+        return own
+    ctx.files.append(base)
+    below = _resolve(_compose(text, base), base, chain, ctx)
+    if not isinstance(below, MappingNode):
+        ctx.expected(_line(below), "", f"a mapping (the base of {filename})", _describe(below))
+        return own
+    return _merge(below, own)
+
+
+def _merge(base: Node, over: Node) -> Node:
+    """``over`` laid over ``base``: two mappings merge key by key (each key located where
+    ``over`` wrote it), anything else is ``over``. A key ``over`` repeats stays repeated, so
+    the repeat is still reported."""
+    if not (isinstance(base, MappingNode) and isinstance(over, MappingNode)):
+        return over
+    entries = list(base.value)
+    index: dict[str, int] = {}
+    for i, (k, _) in enumerate(entries):
+        if _scalar_tag(k) == "str":
+            index.setdefault(k.value, i)
+    for k, v in over.value:
+        i = index.pop(k.value, None) if _scalar_tag(k) == "str" else None
+        if i is None:
+            entries.append((k, v))
+        else:
+            entries[i] = (k, _merge(entries[i][1], v))
+    return MappingNode(over.tag, entries, over.start_mark, over.end_mark, over.flow_style)
+
+
+class Where(NamedTuple):
+    """Where a node was written: file and 1-based line."""
+
+    file: str
+    line: int
 
 
 class _Ctx:
-    def __init__(self, filename: str):
+    def __init__(self, filename: str, against: Any = None):
         self.filename = filename
-        self.problems: list[tuple[int, str]] = []
+        self.files = [filename]  # the file, then the bases it extends, in order
+        self.against = against
+        self.problems: list[tuple[tuple[int, int], str]] = []
 
-    def add(self, line: int, path: str, message: str) -> None:
-        self.problems.append((line, f"{self.filename}:{line}: {path or '(top level)'}: {message}"))
+    def add(self, where: Where, path: str, message: str) -> None:
+        file = where.file or self.filename
+        rank = self.files.index(file) if file in self.files else len(self.files)
+        text = f"{file}:{where.line}: {path or '(top level)'}: {message}"
+        self.problems.append(((rank, where.line), text))
 
-    def expected(self, line: int, path: str, expected: str, found: str) -> object:
-        self.add(line, path, f"expected {expected}, found {found}")
+    def expected(self, where: Where, path: str, expected: str, found: str) -> object:
+        self.add(where, path, f"expected {expected}, found {found}")
         return _BAD
 
 
-def _line(node: Node) -> int:
-    return node.start_mark.line + 1 if node.start_mark is not None else 1
+def _line(node: Node) -> Where:
+    mark = node.start_mark
+    return Where("", 1) if mark is None else Where(mark.name, mark.line + 1)
 
 
 def _join(path: str, key: str | int) -> str:
@@ -195,18 +316,19 @@ def _yaml_fields(cls: type) -> dict[str, dataclasses.Field]:
     return {f.name: f for f in dataclasses.fields(cls) if f.metadata.get("yaml", True)}
 
 
-def _section(cls: type, node: Node, path: str, ctx: _Ctx, line: int) -> Any:
+def _section(cls: type, node: Node, path: str, ctx: _Ctx, line: Where) -> Any:
     if not isinstance(node, MappingNode):
         return ctx.expected(_line(node), path, "a mapping", _describe(node))
     fields, hints = _yaml_fields(cls), _hints(cls)
     values: dict[str, Any] = {}
-    seen: dict[str, int] = {}
+    seen: dict[str, Where] = {}
     ok = True
     for key_node, value_node in node.value:
         key = str(key_node.value) if isinstance(key_node, ScalarNode) else _describe(key_node)
         kpath, kline = _join(path, _clip(key)), _line(key_node)
         if key in seen:
-            ctx.expected(kline, kpath, "each key once", f"a repeat (first on line {seen[key]})")
+            again = f"a repeat (first on line {seen[key].line})"
+            ctx.expected(kline, kpath, "each key once", again)
             ok = False
             continue
         seen[key] = kline
@@ -233,7 +355,11 @@ def _section(cls: type, node: Node, path: str, ctx: _Ctx, line: int) -> Any:
         ctx.add(_locate(node, at, line), _join_all(path, at), rest if at else str(exc))
         return _BAD
     validate = getattr(obj, "validate", None)
-    for issue in validate() if validate else ():  # well-typed: parents can still cross-check
+    issues = list(validate()) if validate else []  # well-typed: parents can still cross-check
+    fits = getattr(obj, "fits", None)
+    if fits is not None and ctx.against is not None:
+        issues += fits(ctx.against)
+    for issue in issues:
         ctx.expected(_locate(node, issue.at, line), _join_all(path, issue.at), *issue[1:])
     return obj
 
@@ -244,7 +370,7 @@ def _join_all(path: str, at: tuple[str | int, ...]) -> str:
     return path
 
 
-def _locate(node: Node, at: tuple[str | int, ...], line: int) -> int:
+def _locate(node: Node, at: tuple[str | int, ...], line: Where) -> Where:
     """Line of the deepest node on ``at`` below ``node`` that exists in the file."""
     for key in at:
         if isinstance(node, MappingNode) and isinstance(key, str):
@@ -260,7 +386,7 @@ def _locate(node: Node, at: tuple[str | int, ...], line: int) -> int:
     return line
 
 
-def _value(tp: Any, meta: Any, node: Node, path: str, ctx: _Ctx, line: int) -> Any:
+def _value(tp: Any, meta: Any, node: Node, path: str, ctx: _Ctx, line: Where) -> Any:
     value = _parse(tp, meta, node, path, ctx, line)
     check = meta.get("check")
     if value is not _BAD and value is not None and check is not None:
@@ -270,7 +396,7 @@ def _value(tp: Any, meta: Any, node: Node, path: str, ctx: _Ctx, line: int) -> A
     return value
 
 
-def _parse(tp: Any, meta: Any, node: Node, path: str, ctx: _Ctx, line: int) -> Any:
+def _parse(tp: Any, meta: Any, node: Node, path: str, ctx: _Ctx, line: Where) -> Any:
     origin = get_origin(tp)
     if dataclasses.is_dataclass(tp):
         return _section(tp, node, path, ctx, line)

@@ -120,7 +120,7 @@ class TelemetryLink:
         ring = Ring.create(state_dtype(n), tcfg.ring_size)
         up, down = ctx.Queue(tcfg.queue_size), ctx.Queue(tcfg.queue_size)
         receive, send = ctx.Pipe(duplex=False)
-        from .publisher import run
+        from .publisher import run, stop_signals_blocked
 
         process = ctx.Process(
             target=run,
@@ -138,7 +138,7 @@ class TelemetryLink:
             daemon=True,
         )
         try:
-            with _main_hidden():
+            with _main_hidden(), stop_signals_blocked():
                 process.start()
         except BaseException:
             _cleanup(None, ring)

@@ -15,7 +15,9 @@ import logging
 import multiprocessing
 import os
 import queue
+import signal
 import time
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -360,6 +362,32 @@ class Publisher:
             self.recorder.write("/commands", int(stamp * 1e9), record)
 
 
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+@contextlib.contextmanager
+def stop_signals_blocked() -> Iterator[None]:
+    """Block SIGINT and SIGTERM in the calling thread while a child is started: the child
+    inherits the mask, so a stop sent to the whole process group (Ctrl-C, systemd's
+    ``KillMode=control-group``) before :func:`ignore_stop_signals` runs in it stays pending
+    instead of killing it. A signal for this process is delivered when the block ends (the
+    same guard as CPython's resource tracker, bpo-33613)."""
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def ignore_stop_signals() -> None:
+    """In the publisher: ignore SIGINT and SIGTERM (discarding any pending since the start),
+    then unblock them. The daemon stops the publisher through the ring's STOP flag once its
+    stop ramp is recorded; a publisher whose parent is gone stops by itself."""
+    for s in STOP_SIGNALS:
+        signal.signal(s, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
+
+
 def run(
     cfg: Config,
     n: int,
@@ -371,6 +399,7 @@ def run(
     record_dir: str | None,
 ) -> None:
     """Entry point of the publisher process (``multiprocessing`` target)."""
+    ignore_stop_signals()
     with contextlib.suppress(OSError):
         os.nice(NICE)  # below the control loop: telemetry waits, control does not
     ring = Ring.attach(shm_name, state_dtype(n), capacity)
