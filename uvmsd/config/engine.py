@@ -176,7 +176,8 @@ def parse_yaml(cls: type[T], text: str, filename: str, against: Any = None) -> T
     ctx = _Ctx(filename, against)
     try:
         root = _resolve(_compose(text, filename), filename, (), ctx)
-        value = _section(cls, root, "", ctx, _line(root))
+        # a base that cannot be used is the one problem: the rest would be judged without it
+        value = _section(cls, root, "", ctx, _line(root)) if not ctx.problems else _BAD
     except RecursionError:
         raise ConfigError([f"{filename}:1: expected valid YAML, found nesting too deep"]) from None
     if ctx.problems:
