@@ -20,16 +20,18 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def spawn(*args: str, stdout: Any = subprocess.PIPE, stderr: Any = None,
-          env: dict[str, str] | None = None) -> subprocess.Popen:
-    """``python -m uvmsd.cli ARGS`` in the checkout (text pipes; ``env`` adds variables)."""
+          env: dict[str, str] | None = None, session: bool = False) -> subprocess.Popen:
+    """``python -m uvmsd.cli ARGS`` in the checkout (text pipes; ``env`` adds variables;
+    ``session``: in a new session and process group, its id the child's pid, as a terminal or
+    systemd starts it)."""
     environ = dict(os.environ, **(env or {}))
     environ["PYTHONPATH"] = str(ROOT) + os.pathsep + environ.get("PYTHONPATH", "")
     return subprocess.Popen([sys.executable, "-m", "uvmsd.cli", *args], env=environ, cwd=ROOT,
-                            stdout=stdout, stderr=stderr, text=True)
+                            stdout=stdout, stderr=stderr, text=True, start_new_session=session)
 
 
 def spawn_daemon(*args: str, stdout: Any = subprocess.PIPE, stderr: Any = None,
-                 timeout: float = 60.0) -> subprocess.Popen:
+                 timeout: float = 60.0, session: bool = False) -> subprocess.Popen:
     """``uvmsd run ARGS``, returned once it reports ``READY=1`` over sd_notify (its loop has
     ticked: the backend is open and the joints are commanded), as systemd would see it. The
     simulated ODIN must start after this: its MIT nodes are limp until the daemon puts them in
@@ -40,7 +42,8 @@ def spawn_daemon(*args: str, stdout: Any = subprocess.PIPE, stderr: Any = None,
         path = str(Path(tmp) / "notify.sock")
         listener.bind(path)
         listener.settimeout(0.2)
-        proc = spawn("run", *args, stdout=stdout, stderr=stderr, env={"NOTIFY_SOCKET": path})
+        proc = spawn("run", *args, stdout=stdout, stderr=stderr, env={"NOTIFY_SOCKET": path},
+                     session=session)
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline and proc.poll() is None:
             try:
