@@ -239,7 +239,7 @@ class MavlinkLink:
                 source_component=cfg.source_component, dialect="ardupilotmega",
                 autoreconnect=True,
             )
-        except (OSError, ValueError) as e:
+        except (OSError, ValueError, ImportError) as e:  # ImportError: serial needs pyserial
             from uvmsd.errors import DriverError
 
             raise DriverError(f"backend.mavlink.url {cfg.url!r}: {e}") from e

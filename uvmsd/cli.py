@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import pkgutil
+import signal
 import sys
 
 from . import commands
@@ -36,7 +37,12 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the `uvmsd` console script."""
+    """Entry point of the `uvmsd` console script. Problems of the user's input end it with
+    one line each on stderr and exit 1, never a traceback: a config, scenario or mission
+    problem as ``FILE:LINE: key: expected ..., found ...`` (ConfigError), any other error the
+    daemon raises on purpose (UvmsError: drivers, telemetry) or an OS error as
+    ``uvmsd: <reason>``; a bad argument is argparse's usage error (exit 2); Ctrl-C before the
+    command handles signals itself exits 130."""
     args = _parser().parse_args(argv)
     try:
         return args.func(args)
@@ -47,6 +53,9 @@ def main(argv: list[str] | None = None) -> int:
     except (UvmsError, OSError) as exc:
         print(f"uvmsd: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:  # Ctrl-C before a command's own handler (e.g. while starting)
+        print(f"uvmsd {args.command}: interrupted", file=sys.stderr)
+        return 128 + signal.SIGINT
 
 
 if __name__ == "__main__":

@@ -9,11 +9,12 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
 from .config.engine import Issue, Section, array, load_named, param, section, shipped_names
+from .config.joints import joint_angle_issues
 from .control.linalg import so3_exp
 from .trajectory import Hold, Move, Periodic, Trajectory
 
@@ -31,6 +32,11 @@ class Initial(Section):
         True, doc="start the passive vehicle at the attitude where the arm's static moment and "
         "the vehicle's righting moment balance (roll and pitch of eta are then ignored)"
     )
+
+    def fits(self, against: Any) -> Iterator[Issue]:
+        """``q`` against the plant of the config ``against`` (count and joint limits)."""
+        if self.q:
+            yield from joint_angle_issues(self.q, against.manipulator, ("q",))
 
 
 @section
@@ -94,9 +100,10 @@ def scenario_names() -> list[str]:
     return shipped_names(SCENARIO_DIR)
 
 
-def load_scenario(name_or_path: str) -> Scenario:
-    """A shipped scenario by name, or a scenario file by path."""
-    return load_named(Scenario, SCENARIO_DIR, name_or_path, "scenario")
+def load_scenario(name_or_path: str, cfg: Any = None) -> Scenario:
+    """A shipped scenario by name, or a scenario file by path; with ``cfg`` (the Config it
+    will run with) also checked against its plant (ConfigError with file:line)."""
+    return load_named(Scenario, SCENARIO_DIR, name_or_path, "scenario", cfg)
 
 
 def trajectory(ref: Reference, p0: np.ndarray, R0: np.ndarray) -> Trajectory:

@@ -19,6 +19,8 @@ import math
 import signal
 import sys
 
+from . import port
+
 NAME = "canhub"
 HELP = "loopback CAN bus (socketcand protocol) for machines without vcan"
 
@@ -32,7 +34,7 @@ def _node_id(text: str) -> int:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--port", type=int, default=29536, help="TCP port (0 = any free port)")
+    parser.add_argument("--port", type=port, default=29536, help="TCP port (0 = any free port)")
     parser.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback)")
     faults = parser.add_argument_group("fault injection (per delivery of a frame to a client)")
     faults.add_argument("--drop", type=float, default=0.0, metavar="P",

@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from . import add_config_argument, load
+from . import add_config_argument, load, seconds
 
 NAME = "run"
 HELP = "the daemon: real-time control loop (default config: the simulated ODIN in real time)"
@@ -14,7 +14,7 @@ HELP = "the daemon: real-time control loop (default config: the simulated ODIN i
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_config_argument(parser)
-    parser.add_argument("--duration", type=float, metavar="S",
+    parser.add_argument("--duration", type=seconds, metavar="S",
                         help="stop after S seconds (default: until SIGTERM/SIGINT; with "
                         "--scenario, the scenario's duration)")
     parser.add_argument("--scenario", metavar="NAME",

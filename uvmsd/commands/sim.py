@@ -7,7 +7,7 @@ import json
 import sys
 
 from ..control import CONTROLLERS
-from . import add_config_argument, load
+from . import add_config_argument, load, seconds
 
 NAME = "sim"
 HELP = "a scenario in closed loop, lock-step (faster than real time) with the simulated ODIN"
@@ -18,7 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--controller", choices=CONTROLLERS, help="default: the config's control.controller"
     )
-    parser.add_argument("--duration", type=float, help="simulated seconds (default: scenario's)")
+    parser.add_argument("--duration", type=seconds, help="simulated seconds (default: scenario's)")
     add_config_argument(parser)
     parser.add_argument("--json", action="store_true", help="print the summary as one object")
 
@@ -32,7 +32,7 @@ def main(args: argparse.Namespace) -> int:
     from ..scenario import load_scenario
 
     cfg = load(args.config)
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario, cfg)
     progress = None if args.json or not sys.stderr.isatty() else _progress
     summary, _ = run(cfg, scenario, args.controller, args.duration, progress)
     if progress is not None:

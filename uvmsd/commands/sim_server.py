@@ -15,7 +15,7 @@ import json
 import signal
 import sys
 
-from . import add_config_argument, load
+from . import add_config_argument, load, port, rate, seconds
 
 NAME = "sim-server"
 HELP = "the simulated ODIN as a separate process: MAVLink autopilot + CAN joint nodes"
@@ -37,15 +37,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the autopilot's pymavlink URL (default: the other end of "
                         "backend.mavlink.url, e.g. udpin:0.0.0.0:14550 -> "
                         "udpout:127.0.0.1:14550)")
-    parser.add_argument("--can-port", type=int, metavar="PORT",
+    parser.add_argument("--can-port", type=port, metavar="PORT",
                         help="override the port of every socketcand bus")
     parser.add_argument("--rate", type=_rate, action="append", default=[], metavar="NAME=HZ",
                         help="initial message rate, e.g. ATTITUDE=50 (ATTITUDE, "
                         "LOCAL_POSITION_NED, ATTITUDE_QUATERNION, ODOMETRY; 0 = off)")
     parser.add_argument("--scenario", help="start at this scenario's initial state")
     parser.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
-    parser.add_argument("--duration", type=float, help="stop after S seconds (default: run)")
-    parser.add_argument("--trace-hz", type=float, default=0.0,
+    parser.add_argument("--duration", type=seconds, help="stop after S seconds (default: run)")
+    parser.add_argument("--trace-hz", type=rate, default=0.0,
                         help="record the true tool point at this rate; printed at exit")
 
 
@@ -80,7 +80,7 @@ def main(args: argparse.Namespace) -> int:
         from uvmsd.model import build_model
         from uvmsd.scenario import load_scenario
 
-        sc = load_scenario(args.scenario)
+        sc = load_scenario(args.scenario, cfg)
         q0 = np.array(sc.initial.q, float) if sc.initial.q else None
         eta0 = np.array(sc.initial.eta, float)
         if sc.initial.equilibrium:

@@ -8,7 +8,7 @@ import sys
 import time
 from typing import Any
 
-from . import add_config_argument, load
+from . import add_config_argument, load, seconds
 
 NAME = "telemetry"
 HELP = "subscribe to the daemon's zenoh telemetry and show it live (a table, or JSON lines)"
@@ -24,8 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="zenoh endpoint to connect to (repeatable; default: where the config listens)",
     )
     parser.add_argument("--count", type=int, help="exit after this many messages")
-    parser.add_argument("--duration", type=float, help="exit after this many seconds")
-    parser.add_argument("--interval", type=float, default=0.5, help="table refresh period (s)")
+    parser.add_argument("--duration", type=seconds, help="exit after this many seconds")
+    parser.add_argument("--interval", type=seconds, default=0.5, help="table refresh period (s)")
 
 
 def _fmt(values: Any, digits: int = 3) -> str:

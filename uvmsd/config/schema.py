@@ -9,12 +9,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from collections.abc import Iterator
 from typing import Any, Literal
 
 import numpy as np
 
 from uvmsd.config.engine import Issue, Section, array, param, section
+from uvmsd.config.joints import joint_angle_issues
 from uvmsd.config.loop import LoopConfig
 from uvmsd.config.telemetry import TelemetryConfig
 from uvmsd.control.settings import ControlSettings
@@ -68,6 +70,20 @@ def _increasing(r: np.ndarray) -> tuple[str, str] | None:
 def _range(lo: float, hi: float, unit: str) -> Any:
     """A ``[min, max]`` field, default ``[lo, hi]``."""
     return array(2, default=(lo, hi), check=_increasing, unit=unit, form="[min, max]")
+
+
+_MAVLINK_URL = re.compile(r"(udpin|udpout|udp|udpbcast|tcp|tcpin):[^:\s]*:(\d{1,5})|"
+                          r"(/dev/\S+|COM\d+)(,\d+)?")
+
+
+def _mavlink_url(url: str) -> tuple[str, str] | None:
+    """A pymavlink connection string: ``KIND:HOST:PORT`` (udpin, udpout, udp, udpbcast, tcp,
+    tcpin) or a serial device (``/dev/ttyACM0[,BAUD]``)."""
+    m = _MAVLINK_URL.fullmatch(url)
+    if m is not None and (m.group(2) is None or int(m.group(2)) <= 65535):
+        return None
+    return ("udpin|udpout|udp|udpbcast|tcp|tcpin:HOST:PORT or a serial device /dev/...[,BAUD]",
+            repr(url))
 
 
 def _fmt(v: np.ndarray) -> str:
@@ -240,7 +256,7 @@ class Plant:
 class MavlinkConfig(Section):
     """Autopilot link (pymavlink connection string and ids)."""
 
-    url: str = param("udpin:0.0.0.0:14550", doc="pymavlink connection string")
+    url: str = param("udpin:0.0.0.0:14550", check=_mavlink_url, doc="pymavlink connection string")
     target_system: int = param(1, ge=1, le=255, doc="the autopilot's system id")
     target_component: int = param(1, ge=0, le=255, doc="the autopilot's component id")
     source_system: int = param(1, ge=1, le=255, doc="our system id (the vehicle's)")
@@ -359,6 +375,8 @@ class Config(Section):
         return Plant(self.name, self.environment, self.vehicle, self.manipulator)
 
     def validate(self) -> Iterator[Issue]:
+        if self.control.q_0 is not None:
+            yield from joint_angle_issues(self.control.q_0, self.manipulator, ("control", "q_0"))
         n_links, n_can = len(self.manipulator.links), len(self.backend.can.joints)
         if self.backend.kind == "hardware" and n_can != n_links:
             yield Issue(

@@ -127,10 +127,10 @@ class Daemon:
         if opts.scenario:
             from ..scenario import load_scenario
 
-            scenario = load_scenario(opts.scenario)
+            scenario = load_scenario(opts.scenario, cfg)
         mission_name = opts.mission if opts.mission is not None else cfg.loop.mission
         if mission_name and scenario is None:
-            mission = load_mission(mission_name)
+            mission = load_mission(mission_name, cfg)
         plant, settings = cfg.plant, cfg.control
         if scenario is not None:
             from ..closedloop import scenario_plant, scenario_settings

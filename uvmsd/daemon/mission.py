@@ -22,7 +22,7 @@ import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal, Protocol
+from typing import Any, Literal, Protocol
 
 import numpy as np
 
@@ -74,9 +74,10 @@ def mission_names() -> list[str]:
     return shipped_names(MISSION_DIR)
 
 
-def load_mission(name_or_path: str) -> Mission:
-    """A shipped mission by name, or a mission file by path."""
-    return load_named(Mission, MISSION_DIR, name_or_path, "mission")
+def load_mission(name_or_path: str, cfg: Any = None) -> Mission:
+    """A shipped mission by name, or a mission file by path; with ``cfg`` (the Config it will
+    run with) also checked against its plant (ConfigError with file:line)."""
+    return load_named(Mission, MISSION_DIR, name_or_path, "mission", cfg)
 
 
 class Sequence:
