@@ -21,6 +21,8 @@ from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
+from uvmsd.errors import ProcessError
+
 START_TIMEOUT_S = 30.0  # s for the child to import and start (a loaded 2-core machine)
 CALL_TIMEOUT_S = 10.0
 ROOT = Path(__file__).resolve().parents[1]
@@ -63,8 +65,8 @@ class Remote:
     """``factory(**kwargs).start()`` in a child process; ``attrs`` (e.g. ``port``) read once
     after the start; any other attribute is a method of the object, called in the child
     (arguments and result pickled; a result that does not pickle comes back as its repr; an
-    exception comes back as :class:`RuntimeError`). :meth:`stop` stops the object and the
-    child."""
+    exception comes back as :class:`~uvmsd.errors.ProcessError`). :meth:`stop` stops the
+    object and the child."""
 
     def __init__(self, factory: Callable[..., Any], attrs: tuple[str, ...] = ("port",),
                  **kwargs: Any):
@@ -89,15 +91,15 @@ class Remote:
 
     def _reply(self, timeout: float, what: str) -> Any:
         if not self._conn.poll(timeout):
-            raise RuntimeError(f"{self._name} ({what}): no answer from its process in "
+            raise ProcessError(f"{self._name} ({what}): no answer from its process in "
                                f"{timeout:g} s")
         try:
             ok, value = self._conn.recv()
         except EOFError:
-            raise RuntimeError(f"{self._name} ({what}): its process ended "
+            raise ProcessError(f"{self._name} ({what}): its process ended "
                                f"(exit {self._proc.poll()})") from None
         if not ok:
-            raise RuntimeError(f"{self._name} ({what}): {value}")
+            raise ProcessError(f"{self._name} ({what}): {value}")
         return value
 
     def __getattr__(self, name: str) -> Callable[..., Any]:

@@ -25,3 +25,8 @@ class DriverError(UvmsError):
 
 class DriverTimeout(DriverError):
     """A hardware driver did not answer in time."""
+
+
+class ProcessError(UvmsError, RuntimeError):
+    """A helper process (a benchmark's daemon, sim-server, CAN hub or bus simulator) did not
+    start, answer or stop as expected."""

@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import ProcessError
 from .hil import HIL_CONFIG
 from .procs import daemon_summary, free_port, read_event, spawn, spawn_daemon, stop
 from .soak import check_record, write_soak_config
@@ -122,7 +123,7 @@ class FaultRig:
         self.session = open_session(self.cfg.telemetry.zenoh, mode="peer", listen=[],
                                     connect=[f"tcp/127.0.0.1:{self.zenoh_port}"])
         if not self.wait_mode("TRACK", TRACK_TIMEOUT_S):
-            raise RuntimeError(f"faults: the daemon did not start tracking within "
+            raise ProcessError(f"faults: the daemon did not start tracking within "
                                f"{TRACK_TIMEOUT_S:g} s: {self.stderr_tail()}")
 
     def start_sim(self) -> None:

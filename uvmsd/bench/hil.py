@@ -32,6 +32,7 @@ from ..backend import Backend, Command
 from ..closedloop import scenario_settings
 from ..control.types import ToolReference
 from ..daemon.step import ControlStep
+from ..errors import ProcessError
 from ..model import build_model
 from ..scenario import Scenario, load_scenario, trajectory
 from .procs import read_event, spawn, stop
@@ -206,14 +207,14 @@ def run(cfg: Any, duration: float = 8.0, scenario: str = "reach",
     the sim-server reads (the same plant as ``cfg``)."""
     from drivers.can import bus_loads
 
-    sc = load_scenario(scenario)
+    sc = load_scenario(scenario, cfg)
     latencies: list[float] = []
     with HilRig(cfg, config_path, sim_args=("--scenario", scenario, "--rate", "ATTITUDE=50",
                                "--trace-hz", "50")) as rig:
         backend = rig.backend
         backend.activate()
         if not wait_for_state(backend, 10.0):
-            raise RuntimeError("HIL: no vehicle or joint state from the sim-server")
+            raise ProcessError("HIL: no vehicle or joint state from the sim-server")
         seen = [backend.mavlink.attitude_time]
 
         def on_tick(i: int, t_after: float, be: Backend) -> None:

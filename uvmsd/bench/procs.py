@@ -16,6 +16,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ..errors import ProcessError
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -35,7 +37,7 @@ def spawn_daemon(*args: str, stdout: Any = subprocess.PIPE, stderr: Any = None,
     """``uvmsd run ARGS``, returned once it reports ``READY=1`` over sd_notify (its loop has
     ticked: the backend is open and the joints are commanded), as systemd would see it. The
     simulated ODIN must start after this: its MIT nodes are limp until the daemon puts them in
-    motor mode, and an arm powered first falls to its joint limits. Raises RuntimeError when
+    motor mode, and an arm powered first falls to its joint limits. Raises ProcessError when
     the daemon ends or is not ready within ``timeout`` s (it is killed then)."""
     with tempfile.TemporaryDirectory(prefix="uvmsd-notify-") as tmp, \
             socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as listener:
@@ -53,13 +55,13 @@ def spawn_daemon(*args: str, stdout: Any = subprocess.PIPE, stderr: Any = None,
                 continue
     code = proc.poll()
     stop(proc)
-    raise RuntimeError(f"uvmsd run {' '.join(args)}: not ready within {timeout:g} s "
+    raise ProcessError(f"uvmsd run {' '.join(args)}: not ready within {timeout:g} s "
                        f"(exit code {code})")
 
 
 def read_event(proc: subprocess.Popen, event: str, timeout: float) -> dict:
     """The next JSON line of ``proc``'s stdout whose ``event`` is ``event`` (blocking up to
-    ``timeout`` s; raises RuntimeError when the process ends or the time is up)."""
+    ``timeout`` s; raises ProcessError when the process ends or the time is up)."""
     deadline = time.monotonic() + timeout
     with selectors.DefaultSelector() as sel:
         sel.register(proc.stdout, selectors.EVENT_READ)
@@ -75,7 +77,7 @@ def read_event(proc: subprocess.Popen, event: str, timeout: float) -> dict:
                 continue
             if isinstance(obj, dict) and obj.get("event") == event:
                 return obj
-    raise RuntimeError(f"{proc.args[3] if len(proc.args) > 3 else proc.args}: no {event!r} "
+    raise ProcessError(f"{proc.args[3] if len(proc.args) > 3 else proc.args}: no {event!r} "
                        f"line (exit code {proc.poll()})")
 
 

@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import ProcessError
 from .hil import HIL_CONFIG
 from .procs import daemon_summary, free_port, read_event, spawn, spawn_daemon, stop
 
@@ -190,7 +191,7 @@ def run(minutes: float = 10.0, config_path: str | os.PathLike[str] = HIL_CONFIG,
         sample_s: float = 1.0, log: Any = None) -> dict[str, Any]:
     """The soak: ``minutes`` of the daemon on the HIL loopback; the figures (see the module).
 
-    Raises RuntimeError when a helper does not come up or the daemon prints no summary (its
+    Raises ProcessError when a helper does not come up or the daemon prints no summary (its
     stderr tail in the message). Every subprocess is stopped on any exit (SIGTERM, SIGKILL
     after 10 s)."""
     duration = 60.0 * minutes
@@ -220,7 +221,7 @@ def run(minutes: float = 10.0, config_path: str | os.PathLike[str] = HIL_CONFIG,
             try:
                 code = daemon.wait(timeout=duration + 120.0)
             except subprocess.TimeoutExpired:
-                raise RuntimeError(f"soak: the daemon did not stop within {duration:g} + "
+                raise ProcessError(f"soak: the daemon did not stop within {duration:g} + "
                                    "120 s") from None
             sampler.stop()
         finally:
@@ -232,7 +233,7 @@ def run(minutes: float = 10.0, config_path: str | os.PathLike[str] = HIL_CONFIG,
         summary = daemon_summary(out_path.read_text())
         if not summary:
             tail = err_path.read_text()[-2000:]
-            raise RuntimeError(f"soak: no JSON summary from the daemon (exit {code}): {tail}")
+            raise ProcessError(f"soak: no JSON summary from the daemon (exit {code}): {tail}")
         mcap = check_record(record)
     samples = np.asarray(sampler.samples, float).reshape(-1, 3)
     rss = rss_growth(samples[:, 0], samples[:, 1], duration)
