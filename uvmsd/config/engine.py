@@ -6,7 +6,10 @@ hints say what a key holds (``float``, ``int``, ``bool``, ``str``, ``Literal[...
 metadata says the rest (unit, doc, bounds, shape, a value check). Cross-field rules live in a
 section's ``validate`` method. The engine walks the composed YAML node tree (so every value has a
 line), collects every problem as one line ``FILE:LINE: key.path: expected <form>, found <what>``
-and raises :class:`~uvmsd.errors.ConfigError` with all of them at the end.
+and raises :class:`~uvmsd.errors.ConfigError` with all of them at the end. A file may be an
+overlay of another (``extends: FILE``, see :func:`parse_yaml`): the two node trees are merged
+before the walk, each node keeping the file it came from, so a problem still names the file and
+line where its key was written.
 """
 
 from __future__ import annotations
