@@ -13,6 +13,7 @@ from pathlib import Path
 
 from uvmsd.bench.hil import HIL_CONFIG
 from uvmsd.bench.procs import free_port, read_event, spawn, spawn_daemon, stop
+from uvmsd.bench.soak import write_soak_config
 
 
 def test_daemon_reaches_the_reach_target_over_mavlink_and_can(tmp_path: Path) -> None:
@@ -21,11 +22,8 @@ def test_daemon_reaches_the_reach_target_over_mavlink_and_can(tmp_path: Path) ->
     try:
         can_port = int(read_event(hub, "ready", 30.0)["port"])
         mav_port = free_port(socket.SOCK_DGRAM)
-        text = Path(HIL_CONFIG).read_text()
-        text = text.replace('url: "udpin:127.0.0.1:14550"', f'url: "udpin:127.0.0.1:{mav_port}"')
-        text = text.replace("port: 29536", f"port: {can_port}")
-        config = tmp_path / "hil.yaml"
-        config.write_text(text)
+        config = write_soak_config(HIL_CONFIG, tmp_path / "hil.yaml", mav_port, can_port,
+                                   free_port(socket.SOCK_STREAM))  # an overlay with the ports
         daemon = spawn_daemon("-c", str(config), "--scenario", "reach", "--no-telemetry",
                               "--json", stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         procs.append(daemon)
