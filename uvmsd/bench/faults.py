@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ProcessError
+from ..errors import ProcessError, UvmsError
 from .hil import HIL_CONFIG
 from .procs import daemon_summary, free_port, read_event, spawn, spawn_daemon, stop
 from .soak import check_record, write_soak_config
@@ -740,7 +740,7 @@ def write_readme(path: Path, text: str) -> None:
     begin, end = "<!-- faults:begin -->", "<!-- faults:end -->"
     a, b = body.find(begin), body.find(end)
     if a < 0 or b < a:
-        raise ValueError(f"{path}: no {begin} ... {end} markers")
+        raise UvmsError(f"{path}: no {begin} ... {end} markers")
     path.write_text(body[:a + len(begin)] + "\n" + text + "\n" + body[b:])
 
 
