@@ -43,7 +43,15 @@ def main(argv: list[str] | None = None) -> int:
     daemon raises on purpose (UvmsError: drivers, telemetry) or an OS error as
     ``uvmsd: <reason>``; a bad argument is argparse's usage error (exit 2); Ctrl-C before the
     command handles signals itself exits 130."""
-    args = _parser().parse_args(argv)
+    try:
+        args = _parser().parse_args(argv)
+        return _run(args)
+    except KeyboardInterrupt:  # Ctrl-C before a command's own handler (e.g. while starting)
+        print("uvmsd: interrupted", file=sys.stderr)
+        return 128 + signal.SIGINT
+
+
+def _run(args: argparse.Namespace) -> int:
     try:
         return args.func(args)
     except ConfigError as exc:
@@ -53,10 +61,6 @@ def main(argv: list[str] | None = None) -> int:
     except (UvmsError, OSError) as exc:
         print(f"uvmsd: {exc}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:  # Ctrl-C before a command's own handler (e.g. while starting)
-        print(f"uvmsd {args.command}: interrupted", file=sys.stderr)
-        return 128 + signal.SIGINT
-
 
 if __name__ == "__main__":
     sys.exit(main())
