@@ -18,7 +18,7 @@ from mcap.reader import make_reader
 
 from tests.support import wait_for
 from tests.test_telemetry_support import free_port
-from uvmsd.bench.procs import spawn_daemon
+from uvmsd.bench.procs import spawn, spawn_daemon
 from uvmsd.commands import DEFAULT_CONFIG
 from uvmsd.daemon.modes import Mode
 
@@ -86,3 +86,14 @@ def test_the_telemetry_child_ignores_the_stop_signals_and_the_parent_keeps_them(
         assert _mask(link.pid, "SigIgn") & bits == bits  # ignored ...
         assert _mask(link.pid, "SigBlk") & bits == 0  # ... not left blocked
     assert signal.pthread_sigmask(signal.SIG_BLOCK, []) == parent_blocked  # restored here
+
+
+def test_ctrl_c_while_the_daemon_is_still_starting_is_quiet():
+    proc = spawn("run", "--no-telemetry", stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                 session=True)
+    time.sleep(0.3)  # importing, building the model: before the daemon handles signals
+    os.killpg(proc.pid, signal.SIGINT)
+    out, err = proc.communicate(timeout=30)
+    assert "Traceback" not in err, err
+    assert proc.returncode == 130 and err.strip().endswith("uvmsd: interrupted") \
+        or proc.returncode == 0, (proc.returncode, err)  # (a fast machine: a clean stop)
