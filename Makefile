@@ -28,7 +28,7 @@ bench: $(STAMP)
 	$(BIN)/uvmsd bench loop --seconds 60
 	$(BIN)/uvmsd bench telemetry
 	$(BIN)/uvmsd bench hil
-	$(BIN)/uvmsd bench closed-loop --readme README.md
+	$(BIN)/uvmsd bench closed-loop --readme docs/closed-loop.md
 
 clean:
 	rm -rf $(VENV) build *.egg-info
