@@ -207,6 +207,9 @@ loop:
 # -------------------------------------------------------------------------------- telemetry
 telemetry:
   enabled: true                   # (default true)
+  # The live view (docs/live-view.md): a Foxglove WebSocket server in the telemetry process.
+  # Loopback by default; on a vehicle set host to the tether address to reach it from shore.
+  foxglove: {enabled: true, host: 127.0.0.1, port: 8765}
 
 # ---------------------------------------------------------------------------------- backend
 backend:

@@ -1,4 +1,5 @@
-"""The `telemetry` section of the config: zenoh publishing, shore commands, MCAP recording.
+"""The `telemetry` section of the config: zenoh publishing, the Foxglove live view, shore
+commands, MCAP recording.
 
 Everything here is consumed by the telemetry publisher process (:mod:`uvmsd.telemetry`), never by
 the control thread, except ``ring_size`` and ``queue_size`` which size the shared buffers.
@@ -56,6 +57,9 @@ class CommandsConfig(Section):
     )
     min_duration: float = param(0.5, ge=0, unit="s", doc="shortest target move")
     max_duration: float = param(120.0, gt=0, unit="s", doc="longest target move")
+    max_payload_bytes: int = param(
+        4096, ge=64, le=1 << 20, unit="B", doc="a longer command is rejected unread"
+    )
 
     def validate(self) -> Iterator[Issue]:
         if self.max_duration < self.min_duration:
@@ -83,18 +87,45 @@ class McapConfig(Section):
     )
 
 
+def _host(value: str) -> tuple[str, str] | None:
+    """A host name or address to bind (no scheme, port or spaces)."""
+    if not value or any(c in value for c in " /\t") or value.count(":") == 1:
+        return "a host name or IP address without scheme or port", repr(value)
+    return None
+
+
+@section
+class FoxgloveConfig(Section):
+    """The Foxglove WebSocket server (live view, protocol foxglove.websocket.v1)."""
+
+    enabled: bool = param(True, doc="off: no server; zenoh and MCAP unaffected")
+    host: str = param(
+        "127.0.0.1", check=_host, doc="address to bind; a vehicle's tether address exposes it"
+    )
+    port: int = param(8765, ge=0, le=65535, doc="TCP port (0: any free port)")
+
+
 @section
 class TelemetryConfig(Section):
-    """Telemetry (zenoh) and recording (MCAP), in a separate publisher process."""
+    """Telemetry (zenoh, Foxglove) and recording (MCAP), in a separate publisher process.
+
+    ``state_rate_hz`` paces the fast topics of both zenoh and Foxglove (state, link poses).
+    """
 
     enabled: bool = param(True, doc="off: TelemetryLink is a no-op and no process starts")
     ring_size: int = param(
         4096, ge=16, le=1 << 20, doc="shared-memory ring of fast-tick records (8 s at 500 Hz)"
     )
     queue_size: int = param(256, ge=8, le=65536, doc="events/status/timing/command queues")
-    state_rate_hz: float = param(50.0, gt=0, le=1000, unit="Hz", doc="zenoh state decimation")
+    state_rate_hz: float = param(
+        50.0, gt=0, le=1000, unit="Hz", doc="state and /tf decimation (zenoh, Foxglove)"
+    )
     timing_period_s: float = param(1.0, gt=0, unit="s", doc="zenoh timing period")
     status_period_s: float = param(1.0, gt=0, unit="s", doc="zenoh status period (and on change)")
+    max_event_bytes: int = param(
+        4096, ge=512, le=1 << 20, unit="B", doc="no event or command record is longer"
+    )
     zenoh: ZenohConfig = param(factory=ZenohConfig)
+    foxglove: FoxgloveConfig = param(factory=FoxgloveConfig)
     commands: CommandsConfig = param(factory=CommandsConfig)
     mcap: McapConfig = param(factory=McapConfig)

@@ -335,7 +335,7 @@ class Daemon:
             "degraded_ticks": tick.degraded_ticks,
             "safe_action_ticks": tick.safe_ticks,
             "saturated_ticks": tick.saturated_ticks,
-            "refused_commands": tick.refused_commands,
+            "refused_commands": tick.refused_commands + getattr(self.link, "rejected_commands", 0),
             "vehicle_resets": tick.vehicle_resets,
             "stop_s": tick.stop_s,
             "last_command_safe": bool(tick.flags & Flag.SAFE_ACTION),

@@ -34,7 +34,17 @@ import numpy as np
 
 from ..errors import UvmsError
 from .encode import state_dtype
-from .ring import COMMANDS, CONSUMED, HEAD, PUBLISHED, QUEUE_DROPPED, RECORDED, STOP, Ring
+from .ring import (
+    COMMANDS,
+    CONSUMED,
+    HEAD,
+    PUBLISHED,
+    QUEUE_DROPPED,
+    RECORDED,
+    REJECTED,
+    STOP,
+    Ring,
+)
 
 __all__ = ["TelemetryError", "TelemetryLink", "state_dtype"]
 
@@ -100,6 +110,7 @@ class TelemetryLink:
         self._commands_taken = 0
         self._closed = ring is None
         self._dropped_at_close = 0
+        self._rejected_at_close = 0
         self._finalizer = weakref.finalize(self, _cleanup, process, ring)
 
     @classmethod
@@ -184,6 +195,14 @@ class TelemetryLink:
         return self._dropped_at_close if ring is None else ring.dropped
 
     @property
+    def rejected_commands(self) -> int:
+        """Shore commands (zenoh or Foxglove) the publisher's gate rejected since start."""
+        ring = self._ring
+        if ring is None or ring.counters is None:
+            return self._rejected_at_close
+        return int(ring.counters[REJECTED])
+
+    @property
     def queue_dropped(self) -> int:
         """Events, status and timing updates dropped because the queue was full."""
         return self._queue_dropped
@@ -217,8 +236,8 @@ class TelemetryLink:
         """Non-blocking. The next validated shore command, or None.
 
         ``{"kind": "target", "p": [3] (NED, m), "R": [[3x3]] (NED <- tool), "duration": s}`` or
-        ``{"kind": "mode", "mode": "hold" | "track" | "stop"}``. Costs one shared-memory read
-        when there is none.
+        ``{"kind": "mode", "mode": "hold" | "track" | "stop"}``, each with the ``"id"`` the
+        sender gave (or None). Costs one shared-memory read when there is none.
         """
         ring = self._ring
         if ring is None or self._closed or int(ring.counters[COMMANDS]) <= self._commands_taken:
@@ -232,7 +251,8 @@ class TelemetryLink:
 
     def stats(self) -> dict[str, int]:
         """Counters: records committed, consumed by the publisher, zenoh messages published,
-        MCAP messages written, records and queue items dropped (all since start)."""
+        MCAP messages written, records and queue items dropped, commands rejected by the
+        publisher's gate (all since start)."""
         ring = self._ring
         if ring is None or ring.counters is None:
             return {
@@ -242,6 +262,7 @@ class TelemetryLink:
                 "recorded": 0,
                 "dropped": self.dropped,
                 "queue_dropped": self._queue_dropped,
+                "rejected": self.rejected_commands,
             }
         c = ring.counters
         return {
@@ -251,6 +272,7 @@ class TelemetryLink:
             "recorded": int(c[RECORDED]),
             "dropped": self.dropped,
             "queue_dropped": self._queue_dropped,
+            "rejected": int(c[REJECTED]),
         }
 
     @property
@@ -288,6 +310,7 @@ class TelemetryLink:
         self._down.cancel_join_thread()
         self._down.close()
         self._dropped_at_close = self._ring.dropped if self._ring is not None else 0
+        self._rejected_at_close = int(self._ring.counters[REJECTED])
         self._ring = None
         self._finalizer()  # unlinks the shared memory
 

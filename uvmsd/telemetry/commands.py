@@ -1,11 +1,13 @@
 """Validation of shore commands (``uvms/<name>/cmd/target`` and ``cmd/mode``).
 
-A command passes when its payload is UTF-8 JSON without NaN/Infinity, matches its schema
+A command passes when its payload is at most ``max_payload_bytes`` long (a longer one is rejected
+unread), is UTF-8 JSON without NaN/Infinity, matches its schema
 (``uvmsd/schemas/cmd_target.json``, ``cmd_mode.json``), and, for a target, ``R`` is a rotation
 (``|R^T R - I| <= 1e-3``, ``det R > 0``), ``min_duration <= duration <= max_duration`` and the
 tool point lies within ``workspace_radius`` of the vehicle origin (NED, from the latest state
 record). Accepted commands are spaced by at least ``1 / max_rate_hz``; a command arriving sooner
-is rejected. Runs in the publisher process, never on the control thread.
+is rejected. The same gate serves zenoh and Foxglove's client-publish. Runs in the publisher
+process, never on the control thread.
 """
 
 from __future__ import annotations
@@ -30,6 +32,17 @@ class CommandRejected(Exception):
         self.command_id = command_id
 
 
+def echo(payload: bytes, limit: int) -> Any:
+    """What an event shows of a received ``payload``: its JSON value, else its text (bad bytes
+    replaced); a payload past ``limit`` bytes is cut there unread."""
+    if len(payload) > limit:
+        return payload[:limit].decode("utf-8", "replace")
+    try:
+        return parse_payload(payload)
+    except CommandRejected:
+        return payload.decode("utf-8", "replace")
+
+
 def _no_constants(name: str) -> float:
     raise ValueError(f"{name} is not a finite number")
 
@@ -42,6 +55,17 @@ def parse_payload(payload: bytes) -> Any:
         raise CommandRejected(f"payload is not JSON: {exc}") from None
     except RecursionError:  # e.g. 2 KB of nested brackets
         raise CommandRejected("payload is not JSON: nested too deep") from None
+
+
+ID_CHARS = 128  # an id longer than this is cut (and the command rejected by its schema)
+
+
+def _command_id(value: Any) -> str | int | None:
+    """The ``id`` of a command value when it is a string or an integer (cut to ID_CHARS)."""
+    cid = value.get("id") if isinstance(value, dict) else None
+    if isinstance(cid, str):
+        return cid[:ID_CHARS]
+    return cid if isinstance(cid, int) and not isinstance(cid, bool) else None
 
 
 class CommandGate:
@@ -58,20 +82,25 @@ class CommandGate:
 
         ``vehicle_xyz`` is the vehicle origin in NED (m) or None before the first state record.
         ``command`` is ``{"kind": "target", "p": [3], "R": [[3x3]], "duration": s}`` or
-        ``{"kind": "mode", "mode": "hold"|"track"|"stop"}``; ``id`` echoes the payload's ``id``.
-        Raises CommandRejected.
+        ``{"kind": "mode", "mode": "hold"|"track"|"stop"}``, each with ``"id"``: the payload's
+        ``id`` (None without one), also returned as ``id``. Raises CommandRejected.
         """
         if kind not in ("target", "mode"):
             raise CommandRejected(f"unknown command {kind!r} (expected target or mode)")
+        if len(payload) > self.cfg.max_payload_bytes:
+            raise CommandRejected(
+                f"payload of {len(payload)} bytes, more than max_payload_bytes "
+                f"({self.cfg.max_payload_bytes})"
+            )
         value = parse_payload(payload)
-        command_id = value.get("id") if isinstance(value, dict) else None
+        command_id = _command_id(value)
         problems = errors(value, load_schema(f"cmd_{kind}"))
         if problems:
             raise CommandRejected("; ".join(problems[:3]), command_id)
         if kind == "target":
             command = self._target(value, vehicle_xyz, command_id)
         else:
-            command = {"kind": "mode", "mode": value["mode"]}
+            command = {"kind": "mode", "mode": value["mode"], "id": command_id}
         if now - self._last_accept < 1.0 / self.cfg.max_rate_hz:
             raise CommandRejected(
                 f"rate limited (at most {self.cfg.max_rate_hz:g} commands/s)", command_id
@@ -109,4 +138,10 @@ class CommandGate:
                 f"{cfg.workspace_radius:g} m",
                 command_id,
             )
-        return {"kind": "target", "p": p.tolist(), "R": R.tolist(), "duration": duration}
+        return {
+            "kind": "target",
+            "p": p.tolist(),
+            "R": R.tolist(),
+            "duration": duration,
+            "id": command_id,
+        }

@@ -98,3 +98,51 @@ def dumps(obj: Any) -> bytes:
     except ValueError:  # a NaN or infinity somewhere
         plain = json.loads(json.dumps(obj, default=_default))
         return json.dumps(json_finite(plain), separators=(",", ":")).encode()
+
+
+ELLIPSIS = "..."
+
+
+def _clip(text: str, budget: int) -> str:
+    """The longest prefix of ``text`` (plus ``ELLIPSIS``) whose JSON form fits ``budget`` bytes."""
+    if len(json.dumps(text)) <= budget:
+        return text
+    lo, hi = 0, min(len(text), budget)
+    while lo < hi:  # escapes make the JSON longer than the text: search the cut
+        mid = (lo + hi + 1) // 2
+        if len(json.dumps(text[:mid] + ELLIPSIS)) <= budget:
+            lo = mid
+        else:
+            hi = mid - 1
+    return text[:lo] + ELLIPSIS
+
+
+def capped(obj: dict[str, Any], cap: int, keep: tuple[str, ...] = ()) -> bytes:
+    """``dumps(obj)`` in at most ``cap`` bytes: the longest fields cut to strings.
+
+    Fields in ``keep`` stay whole; the others share what is left, the shortest first: one that
+    fits its share stays as it is, a longer one becomes a prefix of its JSON text (a string
+    ending in ``...``); ``"truncated": true`` is added. Raises ValueError when the kept fields
+    alone do not fit.
+    """
+    data = dumps(obj)
+    if len(data) <= cap:
+        return data
+    texts = {
+        k: v if isinstance(v, str) else dumps(v).decode()
+        for k, v in obj.items()
+        if k not in keep
+    }
+    out: dict[str, Any] = {k: obj[k] for k in obj if k in keep}
+    out.update({k: "" for k in texts})
+    out["truncated"] = True
+    room = cap - len(dumps(out))
+    if room < 0:
+        raise ValueError(f"the kept fields alone take more than {cap} bytes")
+    order = sorted(texts, key=lambda k: len(texts[k]))
+    for i, k in enumerate(order):
+        share = room // (len(order) - i) + 2  # + 2: the quotes of "" are already counted
+        whole = dumps(obj[k])
+        out[k] = obj[k] if len(whole) <= share else _clip(texts[k], share)
+        room -= len(dumps(out[k])) - 2
+    return dumps(out)

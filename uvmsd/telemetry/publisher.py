@@ -1,11 +1,15 @@
-"""The telemetry publisher process: drains the ring and queues, publishes on zenoh, records MCAP.
+"""The telemetry publisher process: drains the ring and queues, publishes on zenoh and to the
+Foxglove live view, records MCAP.
 
 One thread does everything every ``POLL_S``: read the new fast-tick records, write each to MCAP
-(``/state``) and the decimated ones to zenoh (``state``), the link poses at ``frames_hz``
-(``/tf``), the scene once a second (``/scene``); forward events, status (on change and every
+(``/state``) and the decimated ones (``state_rate_hz``) to zenoh (``state``) and the live view
+(``/state``, ``/tf``), the link poses at ``frames_hz`` to MCAP (``/tf``), the scene every
+``SCENE_PERIOD_S`` (``/scene``); forward events, status (on change and every
 ``status_period_s``) and timing (every ``timing_period_s``); answer the ``status`` and
-``config`` queries; validate commands. zenoh delivers samples and queries into bounded channels
-that this thread polls, so no zenoh callback touches the MCAP writer.
+``config`` queries; validate commands from zenoh and Foxglove through one gate. Every message
+is encoded once and the same bytes go to every sink. zenoh and the Foxglove server deliver
+samples, queries and client messages into bounded queues that this thread polls, so no callback
+touches the MCAP writer. No event or command record is longer than ``max_event_bytes``.
 """
 
 from __future__ import annotations
@@ -23,8 +27,8 @@ import zenoh
 
 from ..config import Config
 from ..model import build_model
-from .commands import CommandGate, CommandRejected
-from .encode import dumps, state_dicts, state_dtype
+from .commands import CommandGate, CommandRejected, echo
+from .encode import capped, dumps, state_dicts, state_dtype
 from .recorder import Recorder
 from .ring import (
     COMMANDS,
@@ -33,11 +37,12 @@ from .ring import (
     PUBLISHED,
     QUEUE_DROPPED,
     RECORDED,
+    REJECTED,
     STOP,
     TAIL,
     Ring,
 )
-from .scene import RobotScene
+from .scene import RobotScene, Trail
 from .session import keys, open_session
 
 log = logging.getLogger(__name__)
@@ -45,7 +50,9 @@ log = logging.getLogger(__name__)
 POLL_S = 0.01  # s between drains
 NICE = 10  # scheduling niceness added to the publisher process
 READ_LIMIT = 4096  # records per drain at most
-SCENE_PERIOD_S = 1.0
+SCENE_PERIOD_S = 0.2  # the scene carries the tool target and paths
+EVENT_KEEP = ("name", "stamp", "kind", "source")  # never cut from an event
+RECORD_KEEP = ("stamp", "key", "via", "accepted")  # never cut from a command record
 STATUS_MIN_S = 0.1  # s between status publications on change
 REANCHOR_NS = 5_000_000_000  # re-map loop time onto the wall clock past this drift
 MONOTONIC_LAG_NS = 60_000_000_000  # a loop time this far behind CLOCK_MONOTONIC is of that clock
@@ -107,6 +114,11 @@ class Publisher:
             directory = record_dir if record_dir is not None else mcap.dir
             self.recorder = Recorder(mcap, directory, cfg.name)
         self.scene = RobotScene(build_model(cfg.plant))
+        self.tool_path, self.target_path = Trail(), Trail()
+        self.target: np.ndarray | None = None
+        self.live: Any = None  # the Foxglove server (uvmsd.telemetry.live.LiveView)
+        self.live_note: dict[str, Any] = {"enabled": self.tcfg.foxglove.enabled}
+        self.rejected = 0
         self.state_gate = _Decimator(self.tcfg.state_rate_hz)
         self.frames_gate = _Decimator(mcap.frames_hz)
         self.offset_ns: int | None = None
@@ -143,6 +155,25 @@ class Publisher:
                 )
         if self.recorder is not None:
             self._open_file()
+        if self.tcfg.foxglove.enabled:
+            self._open_live()
+
+    def _open_live(self) -> None:
+        """Start the Foxglove server; one that cannot start leaves zenoh and MCAP running and
+        says why (event ``live_view_unavailable``, the status's ``foxglove.error``)."""
+        from .live import LiveView
+
+        f = self.tcfg.foxglove
+        try:
+            self.live = LiveView.start(f, self.cfg.name, self.tcfg.commands.enabled)
+        except Exception as exc:  # the SDK raises RuntimeError on a taken port
+            reason = f"{type(exc).__name__}: {exc}".splitlines()[0]
+            self.live_note = {"enabled": True, "error": reason}
+            log.warning("foxglove server on %s:%s did not start: %s", f.host, f.port, reason)
+            self._event("live_view_unavailable", reason=reason)
+            return
+        self.live_note = {"enabled": True, "url": self.live.url}
+        self._event("live_view_started", url=self.live.url)
 
     def _open_file(self) -> None:
         assert self.recorder is not None
@@ -156,6 +187,8 @@ class Publisher:
         self._event("telemetry_stopped", dropped=self._dropped())
         if self.recorder is not None:
             self.recorder.close()
+        if self.live is not None:
+            self.live.close()
         for _, q in self.queryables:
             q.undeclare()
         for sub in self.subscribers.values():
@@ -178,7 +211,9 @@ class Publisher:
         self._messages(final)
         for kind, sub in self.subscribers.items():
             while (sample := sub.try_recv()) is not None:
-                self._command(kind, sample)
+                self._command(kind, str(sample.key_expr), sample.payload.to_bytes(), "zenoh")
+        if self.live is not None:
+            self._live_commands()
         for topic, q in self.queryables:
             while (query := q.try_recv()) is not None:
                 self._reply(topic, query)
@@ -196,24 +231,39 @@ class Publisher:
             self.offset_ns = log_offset_ns(last_t, now_ns)
         offset = self.offset_ns if self.offset_ns is not None else now_ns
         rows = state_dicts(seq, block)
-        rec = self.recorder
+        rec, live = self.recorder, self.live
         state_pub = self.publishers["state"]
         for i, row in enumerate(rows):
             ti = float(t[i])
-            log_ns = int(ti * 1e9) + offset if np.isfinite(ti) else now_ns
+            finite = bool(np.isfinite(ti))
+            log_ns = int(ti * 1e9) + offset if finite else now_ns
             data = dumps(row)
             if rec is not None:
                 rec.write_raw("/state", log_ns, data, now_ns)
-            if np.isfinite(ti) and self.state_gate(ti):
+            state_due = finite and self.state_gate(ti)
+            if state_due:
                 state_pub.put(data)
                 self.published += 1
-            if rec is not None and np.isfinite(ti) and self.frames_gate(ti):
+                if live is not None:
+                    live.log("/state", data, log_ns)
+            frames_due = rec is not None and finite and self.frames_gate(ti)
+            live_tf = live is not None and state_due
+            if frames_due or live_tf:
                 eta, q = block["eta"][i], block["q"][i]
                 if np.isfinite(eta).all() and np.isfinite(q).all():
-                    rec.write("/tf", log_ns, self.scene.transforms(log_ns, eta, q), now_ns)
-        eta_last = block["eta"][-1, :3]
-        if np.isfinite(eta_last).all():
-            self.vehicle_xyz = eta_last.copy()
+                    tf = dumps(self.scene.transforms(log_ns, eta, q))  # one encoding, both sinks
+                    if frames_due:
+                        rec.write_raw("/tf", log_ns, tf, now_ns)
+                    if live_tf:
+                        live.log("/tf", tf, log_ns)
+        last = block[-1]
+        if np.isfinite(last["eta"][:3]).all():
+            self.vehicle_xyz = last["eta"][:3].copy()
+        t_last = float(last["t"])
+        if np.isfinite(t_last):
+            self.tool_path.add(t_last, last["p_e"])
+            self.target_path.add(t_last, last["p_d"])
+            self.target = last["p_d"].copy()
         self.ring.release(len(block))
         self.window["records"] += len(block)
 
@@ -242,12 +292,15 @@ class Publisher:
     ) -> None:
         stamp = time.time() if stamp is None else stamp
         payload = {**fields, "name": self.cfg.name, "stamp": stamp, "kind": kind, "source": source}
-        data = dumps(payload)
+        data = capped(payload, self.tcfg.max_event_bytes, keep=EVENT_KEEP)
+        ns = int(stamp * 1e9)
         if self.recorder is not None and self.recorder.path is not None:
-            self.recorder.write_raw("/events", int(stamp * 1e9), data)
+            self.recorder.write_raw("/events", ns, data)
         if "events" in self.publishers:
             self.publishers["events"].put(data)
             self.published += 1
+        if self.live is not None:
+            self.live.log("/events", data, ns)
 
     def _dropped(self) -> int:
         return int(self.ring.counters[DROPPED])
@@ -262,6 +315,8 @@ class Publisher:
             "recording": str(rec.path) if rec is not None and rec.path is not None else None,
             "dropped": self._dropped(),
             "queue_dropped": int(self.ring.counters[QUEUE_DROPPED]),
+            "rejected_commands": self.rejected,
+            "foxglove": self.live_note,
         }
 
     def _periodic(self, now: float) -> None:
@@ -287,8 +342,11 @@ class Publisher:
             self.status_payload = data = dumps(status)
             self.publishers["status"].put(data)
             self.published += 1
+            ns = time.time_ns()
             if rec is not None:
-                rec.write_raw("/status", time.time_ns(), data)
+                rec.write_raw("/status", ns, data)
+            if self.live is not None:
+                self.live.log("/status", data, ns)
             self.status_dirty = False
             self.last_status = now
             self.next_status = now + self.tcfg.status_period_s
@@ -307,14 +365,21 @@ class Publisher:
             data = dumps(timing)
             self.publishers["timing"].put(data)
             self.published += 1
+            ns = time.time_ns()
             if rec is not None:
-                rec.write_raw("/timing", time.time_ns(), data)
+                rec.write_raw("/timing", ns, data)
+            if self.live is not None:
+                self.live.log("/timing", data, ns)
             self.next_timing = now + self.tcfg.timing_period_s
+        if (rec is not None or self.live is not None) and now >= self.next_scene:
+            ns = time.time_ns()
+            scene = dumps(self.scene.scene(ns, self.target, self.tool_path, self.target_path))
+            if rec is not None:
+                rec.write_raw("/scene", ns, scene)
+            if self.live is not None:
+                self.live.log("/scene", scene, ns)
+            self.next_scene = now + SCENE_PERIOD_S
         if rec is not None:
-            if now >= self.next_scene:
-                ns = time.time_ns()
-                rec.write("/scene", ns, self.scene.scene(ns))
-                self.next_scene = now + SCENE_PERIOD_S
             rec.tick()
             if rec.due():
                 self._open_file()
@@ -322,20 +387,43 @@ class Publisher:
         c[CONSUMED] = int(c[TAIL])
         c[PUBLISHED] = self.published
         c[RECORDED] = rec.messages if rec is not None else 0
+        c[REJECTED] = self.rejected
 
     # ------------------------------------------------------------ requests from zenoh
 
     def _reply(self, topic: str, query: zenoh.Query) -> None:
+        """Answer under the queryable's own key: a wildcard get (``uvms/<name>/*``) receives
+        every queryable's reply, told apart by key (the query's key would merge them)."""
         data = self.status_payload if topic == "status" else self.config_payload
         with contextlib.suppress(zenoh.ZError):
-            query.reply(query.key_expr, data, encoding=zenoh.Encoding.APPLICATION_JSON)
+            query.reply(self.keys[topic], data, encoding=zenoh.Encoding.APPLICATION_JSON)
         query.drop()
 
-    def _command(self, kind: str, sample: zenoh.Sample) -> None:
-        payload = sample.payload.to_bytes()
-        key = str(sample.key_expr)
+    def _live_commands(self) -> None:
+        """Client commands from the Foxglove server, through the gate; a full queue's losses
+        are rejections too (counted, one event)."""
+        from .live import COMMAND_TOPICS
+
+        for topic, payload in self.live.commands():
+            self._command(COMMAND_TOPICS[topic], topic, payload, "foxglove")
+        lost = self.live.overflowed()
+        if lost:
+            self.rejected += lost
+            self._event(
+                "command_rejected",
+                via="foxglove",
+                id=None,
+                reason=f"busy: {lost} client command(s) dropped on a full queue",
+                command=None,
+            )
+
+    def _command(self, kind: str, key: str, payload: bytes, via: str) -> None:
+        """Validate one command (``kind`` target or mode) received on ``key`` over ``via``
+        (zenoh or foxglove), hand it to the daemon, and say so: an event ``command_accepted``
+        or ``command_rejected`` with ``id``, a one-line ``reason`` and the ``command`` as JSON
+        (cut to the cap), and a ``/commands`` record."""
         stamp = time.time()
-        reason, command_id = None, None
+        cap = self.tcfg.max_event_bytes
         try:
             command, command_id = self.gate.check(kind, payload, self.vehicle_xyz, time.monotonic())
             try:
@@ -345,19 +433,25 @@ class Publisher:
                     "busy: the daemon has not taken earlier commands", command_id
                 ) from None
             self.ring.counters[COMMANDS] = int(self.ring.counters[COMMANDS]) + 1
-            self._event("command_accepted", key=key, id=command_id, command=command)
+            reason, accepted, shown = "valid: handed to the daemon", True, command
         except CommandRejected as exc:
-            reason, command_id = exc.reason, exc.command_id
-            self._event("command_rejected", key=key, id=command_id, reason=reason)
+            command_id, reason, accepted = exc.command_id, exc.reason, False
+            shown = echo(payload, cap)
+            self.rejected += 1
+        kind_name = "command_accepted" if accepted else "command_rejected"
+        self._event(kind_name, key=key, via=via, id=command_id, reason=reason, command=shown)
         if self.recorder is not None:
             record = {
                 "stamp": stamp,
                 "key": key,
-                "accepted": reason is None,
-                "reason": reason,
-                "payload": payload.decode("utf-8", "replace"),
+                "via": via,
+                "accepted": accepted,
+                "id": command_id,
+                "reason": None if accepted else reason,
+                "payload": payload[:cap].decode("utf-8", "replace"),
             }
-            self.recorder.write("/commands", int(stamp * 1e9), record)
+            data = capped(record, cap, keep=RECORD_KEEP)
+            self.recorder.write_raw("/commands", int(stamp * 1e9), data)
 
 
 def run(

@@ -40,7 +40,8 @@ CHANNELS = {
 }
 
 
-def _schema_name(schema: str) -> str:
+def schema_name(schema: str) -> str:
+    """The schema's name on a channel (MCAP and live): ``foxglove.*`` as is, else ``uvms.*``."""
     return (
         schema
         if schema.startswith("foxglove.")
@@ -92,7 +93,7 @@ class Recorder:
         self._channels = {}
         for topic, schema in CHANNELS.items():
             sid = writer.register_schema(
-                name=_schema_name(schema), encoding="jsonschema", data=schema_text(schema).encode()
+                name=schema_name(schema), encoding="jsonschema", data=schema_text(schema).encode()
             )
             self._channels[topic] = writer.register_channel(
                 topic=topic, message_encoding="json", schema_id=sid

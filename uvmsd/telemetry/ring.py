@@ -24,7 +24,7 @@ HEADER_BYTES = 256
 # producer-written counters (cache line 0)
 HEAD, DROPPED, QUEUE_DROPPED, STOP = 0, 1, 2, 3
 # consumer-written counters (cache lines 1-2)
-TAIL, COMMANDS, CONSUMED, PUBLISHED, RECORDED = 8, 16, 17, 18, 19
+TAIL, COMMANDS, CONSUMED, PUBLISHED, RECORDED, REJECTED = 8, 16, 17, 18, 19, 20
 
 
 class Ring:

@@ -5,13 +5,17 @@ Frames: ``ned`` (inertial NED), ``vehicle`` (body FRD, pose ``eta``), one frame 
 ``ned`` turned z-up (x east, y north) so that Foxglove's default up axis shows the scene upright.
 The shapes are frame-locked: the vehicle a sphere of its displaced volume, each link a cylinder
 from the previous joint axis origin to its DH frame origin (a segment fixed in the link frame,
-since joint i turns about the previous frame's z through its origin) plus a joint ball.
+since joint i turns about the previous frame's z through its origin) plus a joint ball. In
+``ned``: the tool target ``p_d`` (a ball), the tool's recent path ``p_e`` and the target's
+recent path (line strips, :class:`Trail`). The live view and the MCAP record share these
+encoders (one message, the same bytes to both).
 Runs in the publisher process (Pinocchio forward kinematics), never on the control thread.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -39,8 +43,44 @@ def _quat(R: np.ndarray) -> dict[str, float]:
     return {"x": q.x, "y": q.y, "z": q.z, "w": q.w}
 
 
+def _strip(trail: Trail, color: dict[str, float], width: float) -> dict[str, Any]:
+    """A ``foxglove.LinePrimitive`` line strip (type 0) through the points of ``trail``."""
+    return {
+        "type": 0,
+        "pose": {
+            "position": {"x": 0.0, "y": 0.0, "z": 0.0},
+            "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+        },
+        "thickness": width,
+        "scale_invariant": False,
+        "points": [{"x": x, "y": y, "z": z} for x, y, z in trail.points],
+        "color": color,
+        "colors": [],
+        "indices": [],
+    }
+
+
 def _color(r: float, g: float, b: float, a: float = 1.0) -> dict[str, float]:
     return {"r": r, "g": g, "b": b, "a": a}
+
+
+class Trail:
+    """Recent points of a moving point: one every ``spacing_s`` at most, the last ``age_s``."""
+
+    def __init__(self, spacing_s: float = 0.1, age_s: float = 10.0):
+        self.spacing_s = spacing_s
+        self.points: deque[tuple[float, float, float]] = deque(maxlen=int(age_s / spacing_s))
+        self._last = -math.inf
+
+    def add(self, t: float, p: np.ndarray) -> None:
+        """Offer point ``p`` (3, m) at time ``t`` (s); kept when ``spacing_s`` has passed (a
+        jump back in time restarts the trail) and finite."""
+        if t < self._last:
+            self.points.clear()
+            self._last = -math.inf
+        if t - self._last >= self.spacing_s and np.isfinite(p).all():
+            self.points.append((float(p[0]), float(p[1]), float(p[2])))
+            self._last = t
 
 
 class RobotScene:
@@ -104,16 +144,25 @@ class RobotScene:
             previous = M.translation.copy()
         return out
 
-    def scene(self, ns: int) -> dict[str, Any]:
-        """The ``foxglove.SceneUpdate`` at time ``ns`` (ns): vehicle sphere, link shapes."""
+    def scene(
+        self,
+        ns: int,
+        target: np.ndarray | None = None,
+        tool_path: Trail | None = None,
+        target_path: Trail | None = None,
+    ) -> dict[str, Any]:
+        """The ``foxglove.SceneUpdate`` at time ``ns`` (ns): vehicle sphere, link shapes, and in
+        ``ned`` the tool ``target`` (3, m; none when None or not finite) and the two paths."""
         ts, forever = stamp(ns), {"sec": 0, "nsec": 0}
         identity = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
 
-        def entity(frame: str, spheres: list, cylinders: list) -> dict[str, Any]:
+        def entity(
+            frame: str, spheres: list, cylinders: list, eid: str | None = None, lines: list = ()
+        ) -> dict[str, Any]:
             e = {
                 "timestamp": ts,
                 "frame_id": frame,
-                "id": frame,
+                "id": eid or frame,
                 "lifetime": forever,
                 "frame_locked": True,
                 "metadata": [],
@@ -121,6 +170,7 @@ class RobotScene:
                 "cylinders": cylinders,
             }
             e.update({key: [] for key in _EMPTY})
+            e["lines"] = list(lines)
             return e
 
         def sphere(p: np.ndarray, d: float, color: dict) -> dict[str, Any]:
@@ -154,4 +204,17 @@ class RobotScene:
                 )
             ball = sphere(start, 2.4 * radius, joint_color)
             entities.append(entity(frame, [ball], cylinders))
+        target_color = _color(0.1, 0.85, 0.3, 0.9)
+        balls = []
+        if target is not None and np.isfinite(target).all():
+            balls = [sphere(np.asarray(target, float), 0.05, target_color)]
+        lines = [
+            _strip(trail, color, width)
+            for trail, color, width in (
+                (tool_path, _color(0.2, 0.6, 1.0), 0.01),
+                (target_path, target_color, 0.005),
+            )
+            if trail is not None and len(trail.points) > 1
+        ]
+        entities.append(entity("ned", balls, [], eid="target", lines=lines))
         return {"deletions": [], "entities": entities}

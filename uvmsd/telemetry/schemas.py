@@ -2,7 +2,7 @@
 
 The validator covers the JSON Schema subset the shipped schemas use: ``type`` (one or a list),
 ``properties``, ``required``, ``additionalProperties: false``, ``items``, ``minItems``,
-``maxItems``, ``minLength``, ``enum``, ``minimum``, ``maximum`` and local ``$ref``
+``maxItems``, ``minLength``, ``maxLength``, ``enum``, ``minimum``, ``maximum`` and local ``$ref``
 (``#/$defs/NAME``). As in JSON Schema, ``true``/``false`` are not numbers. It is used on the
 command path (in the publisher process) and by the tests; it does not pull in ``jsonschema``.
 """
@@ -55,6 +55,12 @@ def errors(instance: Any, schema: dict[str, Any]) -> list[str]:
     return out
 
 
+def _short(v: Any, limit: int = 40) -> str:
+    """``repr(v)`` cut to ``limit`` characters (a problem line stays one short line)."""
+    text = repr(v)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def _check(v: Any, s: dict[str, Any], root: dict[str, Any], path: str, out: list[str]) -> None:
     ref = s.get("$ref")
     if ref is not None:
@@ -68,7 +74,7 @@ def _check(v: Any, s: dict[str, Any], root: dict[str, Any], path: str, out: list
             out.append(f"{path}: expected {' or '.join(names)}, found {type(v).__name__}")
             return
     if "enum" in s and v not in s["enum"]:
-        out.append(f"{path}: expected one of {s['enum']}, found {v!r}")
+        out.append(f"{path}: expected one of {s['enum']}, found {_short(v)}")
     if _TYPES["number"](v):
         if "minimum" in s and not v >= s["minimum"]:
             out.append(f"{path}: expected >= {s['minimum']}, found {v}")
@@ -78,6 +84,8 @@ def _check(v: Any, s: dict[str, Any], root: dict[str, Any], path: str, out: list
             out.append(f"{path}: expected a finite number, found {v}")
     if isinstance(v, str) and len(v) < s.get("minLength", 0):
         out.append(f"{path}: expected at least {s['minLength']} characters")
+    if isinstance(v, str) and len(v) > s.get("maxLength", math.inf):
+        out.append(f"{path}: expected at most {s['maxLength']} characters, found {len(v)}")
     if isinstance(v, list):
         if len(v) < s.get("minItems", 0) or len(v) > s.get("maxItems", math.inf):
             bounds = f"{s.get('minItems', 0)}..{s.get('maxItems', 'any')}"
@@ -95,4 +103,4 @@ def _check(v: Any, s: dict[str, Any], root: dict[str, Any], path: str, out: list
             if key in props:
                 _check(item, props[key], root, f"{path}.{key}", out)
             elif s.get("additionalProperties", True) is False:
-                out.append(f"{path}: unexpected key {key!r}")
+                out.append(f"{path}: unexpected key {_short(key)}")
