@@ -160,10 +160,16 @@ def target(**kw: object) -> bytes:
 def test_good_commands_pass_and_are_normalized() -> None:
     gate = CommandGate(CMD)
     cmd, cid = gate.check("target", target(id="a1"), ORIGIN, 0.0)
-    assert cmd == {"kind": "target", "p": [0.5, 0.0, 0.3], "R": np.eye(3).tolist(), "duration": 2.0}
+    assert cmd == {
+        "kind": "target",
+        "p": [0.5, 0.0, 0.3],
+        "R": np.eye(3).tolist(),
+        "duration": 2.0,
+        "id": "a1",  # the daemon names the command in its own events
+    }
     assert cid == "a1"
     cmd, cid = gate.check("mode", b'{"mode": "stop"}', None, 1.0)
-    assert cmd == {"kind": "mode", "mode": "stop"} and cid is None
+    assert cmd == {"kind": "mode", "mode": "stop", "id": None} and cid is None
 
 
 @pytest.mark.parametrize(

@@ -18,7 +18,8 @@ def free_port() -> int:
 
 
 def telemetry_config(port: int, commands: bool = True, **mcap: Any) -> Any:
-    """The default config, zenoh on tcp/127.0.0.1:port only (scouting and gossip off)."""
+    """The default config, zenoh on tcp/127.0.0.1:port only (scouting and gossip off), the
+    Foxglove server on another free port."""
     cfg = load(None)
     t = cfg.telemetry
     z = dataclasses.replace(
@@ -31,8 +32,10 @@ def telemetry_config(port: int, commands: bool = True, **mcap: Any) -> Any:
     )
     c = dataclasses.replace(t.commands, enabled=commands, max_rate_hz=100.0)
     m = dataclasses.replace(t.mcap, **mcap)
+    f = dataclasses.replace(t.foxglove, port=free_port())
     return dataclasses.replace(
-        cfg, telemetry=dataclasses.replace(t, enabled=True, zenoh=z, commands=c, mcap=m)
+        cfg,
+        telemetry=dataclasses.replace(t, enabled=True, zenoh=z, commands=c, mcap=m, foxglove=f),
     )
 
 

@@ -171,9 +171,9 @@ def test_timing_status_and_events_carry_the_daemon_values(run: Run) -> None:
 
 
 def test_commands_are_validated_acknowledged_and_delivered(run: Run) -> None:
-    assert run.commands == [
-        {"kind": "mode", "mode": "hold"},
-        {"kind": "target", "p": [0.5, 0.0, 1.3], "R": EYE, "duration": 2.0},
+    assert run.commands == [  # each with the id its sender gave
+        {"kind": "mode", "mode": "hold", "id": 1},
+        {"kind": "target", "p": [0.5, 0.0, 1.3], "R": EYE, "duration": 2.0, "id": 2},
     ]
     events = run.samples["events"]
     accepted = [e["id"] for e in events if e["kind"] == "command_accepted"]
