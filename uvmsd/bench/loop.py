@@ -6,12 +6,19 @@ Per rate: wake-up error p50/p99/max (us after the deadline), overruns (ticks end
 next deadline), skipped ticks, compute p99 (wake to end of tick, us), and the bare loop's p99.
 Goals (issue 4): wake p99 <= 20 us and <= 0.5 x bare p99, overruns <= 1e-4 of the ticks,
 compute p99 <= 40 % of the period.
+
+``--foxglove-client``: each rate runs the daemon twice, the live view's server up both times
+(on a free port), with no client and then with a Foxglove client connected and subscribed to
+every topic (:mod:`uvmsd.bench.wsclient` in its own process, so it adds no load to the control
+process's GIL): the wake-up p99 and overruns of the two runs, same bench run, side by side.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import socket
+import subprocess
 import sys
 import tempfile
 import threading
@@ -50,19 +57,47 @@ def bare_sleep_loop(rate_hz: float, seconds: float) -> np.ndarray:
     return out[0]
 
 
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def with_live_port(cfg: Any) -> Any:
+    """``cfg`` with the live view's server on and on a free loopback port."""
+    t = cfg.telemetry
+    f = dataclasses.replace(t.foxglove, enabled=True, host="127.0.0.1", port=_free_port())
+    return dataclasses.replace(cfg, telemetry=dataclasses.replace(t, foxglove=f))
+
+
+def start_client(port: int, seconds: float) -> subprocess.Popen:
+    """A Foxglove client process subscribed to every topic of 127.0.0.1:``port``."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "uvmsd.bench.wsclient", "--port", str(port),
+         "--seconds", f"{seconds:g}", "--connect-timeout", "30"],
+        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+    )
+
+
 def run_rate(cfg: Any, rate_hz: float, seconds: float, telemetry: bool | None,
-             record: bool) -> dict:
-    """One rate: the bare loop, then the daemon (demo mission) for ``seconds`` each."""
+             record: bool, client: bool = False) -> dict:
+    """One rate: the bare loop, then the daemon (demo mission) for ``seconds`` each; with
+    ``client`` a Foxglove client is subscribed to everything while the daemon runs."""
     from ..daemon import Daemon, RunOptions
 
     slow = cfg.loop.slow_rate_hz
     loop = dataclasses.replace(cfg.loop, fast_rate_hz=rate_hz, slow_rate_hz=slow)
     c = dataclasses.replace(cfg, loop=loop)
     bare = bare_sleep_loop(rate_hz, seconds)
+    viewer = start_client(c.telemetry.foxglove.port, seconds + 5.0) if client else None
     with tempfile.TemporaryDirectory(prefix="uvmsd-bench-") as tmp:
         d = Daemon(c, RunOptions(duration=seconds, mission="demo", telemetry=telemetry,
                                  record_dir=tmp if record else None, signals=False))
         s = d.run()
+    received = None
+    if viewer is not None:
+        out, _ = viewer.communicate(timeout=60)
+        received = json.loads(out.strip().splitlines()[-1]) if out.strip() else None
     period_us = 1e6 / rate_hz
     ticks = max(s["ticks"], 1)
     r = {
@@ -84,6 +119,8 @@ def run_rate(cfg: Any, rate_hz: float, seconds: float, telemetry: bool | None,
         "faults": s["faults"],
         "ee_rms_error_m": s["ee_rms_error_m"],
         "realtime_refused": [x["step"] for x in s["realtime"] if not x["ok"]],
+        "foxglove_client": client,
+        "client_messages": None if received is None else received["messages"],
     }
     r["goals"] = {
         "wake_p99_le_20us": (r["p99_us"] or 0) <= 20.0,
@@ -98,24 +135,34 @@ def add_arguments(parser: Any) -> None:
     parser.add_argument("--seconds", type=float, default=20.0, help="per rate (default 20)")
     parser.add_argument("--rates", default="500,1000", help="fast rates, Hz (default 500,1000)")
     parser.add_argument("--no-telemetry", action="store_true", help="telemetry and recording off")
+    parser.add_argument("--foxglove-client", action="store_true",
+                        help="each rate without and with a Foxglove client subscribed to all")
 
 
 def main(args: Any, cfg: Any) -> int:
     rates = [float(x) for x in str(args.rates).split(",") if x]
     telemetry = False if args.no_telemetry else None
+    clients = (False, True) if args.foxglove_client else (False,)
+    if args.foxglove_client:
+        cfg = with_live_port(cfg)
     results = []
     for rate in rates:
-        if not args.json:
-            print(f"loop at {rate:g} Hz for {args.seconds:g} s ...", file=sys.stderr, flush=True)
-        results.append(run_rate(cfg, rate, args.seconds, telemetry, not args.no_telemetry))
+        for client in clients:
+            if not args.json:
+                print(f"loop at {rate:g} Hz for {args.seconds:g} s"
+                      f"{' with a Foxglove client' if client else ''} ...",
+                      file=sys.stderr, flush=True)
+            results.append(run_rate(cfg, rate, args.seconds, telemetry, not args.no_telemetry,
+                                    client))
     if args.json:
         print(json.dumps(results))
         return 0
-    print("| rate (Hz) | ticks | wake p50 / p99 / max (us) | overruns | skipped | "
-          "compute p99 (us) | bare sleep p99 (us) | telemetry |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| rate (Hz) | Foxglove client (msgs) | ticks | wake p50 / p99 / max (us) | overruns "
+          "| skipped | compute p99 (us) | bare sleep p99 (us) | telemetry |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in results:
-        print(f"| {r['rate_hz']:g} | {r['ticks']} | {r['p50_us']} / {r['p99_us']} / "
+        viewer = f"yes ({r['client_messages']})" if r["foxglove_client"] else "no"
+        print(f"| {r['rate_hz']:g} | {viewer} | {r['ticks']} | {r['p50_us']} / {r['p99_us']} / "
               f"{r['max_us']:.0f} | {r['overruns']} | {r['skipped']} | {r['compute_p99_us']} | "
               f"{r['bare_p99_us']} | {r['telemetry']} |")
     return 0

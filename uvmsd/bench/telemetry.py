@@ -7,7 +7,9 @@
    run. The figure is the ratio of the p99 lateness, on / off.
 2. Capacity. Records pushed as fast as the producer can, every one published on zenoh (state
    rate 1 kHz on 1 ms record times) to a subscriber in this process and written to MCAP:
-   records, zenoh messages and MCAP messages per second.
+   records, zenoh messages and MCAP messages per second; once with the live view off, once with
+   its Foxglove server on and a client (:mod:`uvmsd.bench.wsclient`, its own process)
+   subscribed to every topic, which then also receives /state and /tf at 1 kHz.
 
 zenoh listens on a free tcp/127.0.0.1 port with scouting off; the MCAP files go to a temporary
 directory that is removed afterwards.
@@ -39,8 +41,9 @@ def free_endpoint() -> str:
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
-def bench_config(cfg: Any, endpoint: str, **telemetry: Any) -> Any:
-    """``cfg`` with telemetry enabled, listening on ``endpoint`` only, scouting off."""
+def bench_config(cfg: Any, endpoint: str, live: bool = False, **telemetry: Any) -> Any:
+    """``cfg`` with telemetry enabled, listening on ``endpoint`` only, scouting off; the
+    Foxglove server on a free loopback port with ``live``, else off."""
     t = cfg.telemetry
     z = dataclasses.replace(
         t.zenoh,
@@ -51,7 +54,9 @@ def bench_config(cfg: Any, endpoint: str, **telemetry: Any) -> Any:
         gossip=False,
         config_file="",
     )
-    t = dataclasses.replace(t, enabled=True, zenoh=z, **telemetry)
+    port = int(free_endpoint().rsplit(":", 1)[1])
+    f = dataclasses.replace(t.foxglove, enabled=live, host="127.0.0.1", port=port)
+    t = dataclasses.replace(t, enabled=True, zenoh=z, foxglove=f, **telemetry)
     return dataclasses.replace(cfg, telemetry=t)
 
 
@@ -126,13 +131,15 @@ def loop_cost(cfg: Any, seconds: float, rounds: int) -> dict[str, Any]:
     return out
 
 
-def capacity(cfg: Any, seconds: float) -> dict[str, Any]:
-    """Records, zenoh messages and MCAP messages per second at full producer speed."""
+def capacity(cfg: Any, seconds: float, live: bool = False) -> dict[str, Any]:
+    """Records, zenoh messages and MCAP messages per second at full producer speed; with
+    ``live`` a Foxglove client subscribed to everything, and what it received per second."""
     from ..telemetry.session import open_session
+    from .loop import start_client
 
     n = len(cfg.manipulator.links)
     endpoint = free_endpoint()
-    bcfg = bench_config(cfg, endpoint, state_rate_hz=1000.0)
+    bcfg = bench_config(cfg, endpoint, live=live, state_rate_hz=1000.0)
     received = [0]
 
     def count(_: Any) -> None:
@@ -142,8 +149,9 @@ def capacity(cfg: Any, seconds: float) -> dict[str, Any]:
         link = TelemetryLink.start(bcfg, n, record_dir=tmp)
         session = open_session(bcfg.telemetry.zenoh, listen=[], connect=[endpoint])
         sub = session.declare_subscriber(f"uvms/{cfg.name}/state", count)
+        viewer = start_client(bcfg.telemetry.foxglove.port, seconds + 1.0) if live else None
         try:
-            time.sleep(0.5)  # let the subscription propagate
+            time.sleep(1.0 if live else 0.5)  # let the subscriptions propagate
             base = link.stats()
             k, start = 0, time.perf_counter()
             while (elapsed := time.perf_counter() - start) < seconds:
@@ -162,7 +170,14 @@ def capacity(cfg: Any, seconds: float) -> dict[str, Any]:
             sub.undeclare()
             session.close()
             link.close()
+    received_live = None
+    if viewer is not None:
+        out, _ = viewer.communicate(timeout=60)
+        received_live = json.loads(out.strip().splitlines()[-1]) if out.strip() else None
     return {
+        "live_view": live,
+        "live_received_per_s": None if received_live is None
+        else round(received_live["messages"] / (seconds + 1.0)),
         "seconds": round(elapsed, 2),
         "records_per_s": round((end["consumed"] - base["consumed"]) / elapsed),
         "zenoh_messages_per_s": round((end["published"] - base["published"]) / elapsed),
@@ -182,11 +197,12 @@ def main(args: Any, cfg: Any) -> int:
     result = {
         "loop": loop_cost(cfg, args.seconds, args.rounds),
         "capacity": capacity(cfg, min(args.seconds, 3.0)),
+        "capacity_live": capacity(cfg, min(args.seconds, 3.0), live=True),
     }
     if args.json:
         print(json.dumps(result))
         return 0
-    loop, cap = result["loop"], result["capacity"]
+    loop = result["loop"]
     print("500 Hz loop wake-up lateness (us): | telemetry | p50 | p99 | max |")
     for name in ("off", "on"):
         r = loop[name]
@@ -194,8 +210,15 @@ def main(args: Any, cfg: Any) -> int:
             f"  {name:<3}  p50 {r['p50_us']:8.1f}  p99 {r['p99_us']:8.1f}  max {r['max_us']:8.1f}"
         )
     print(f"  p99 ratio on/off {loop['p99_ratio']}, dropped {loop['dropped']}")
-    print(
-        f"capacity: {cap['records_per_s']} records/s, {cap['zenoh_messages_per_s']} zenoh msg/s "
-        f"({cap['received_per_s']} received), {cap['mcap_messages_per_s']} MCAP msg/s"
-    )
+    for cap in (result["capacity"], result["capacity_live"]):
+        viewer = (
+            f", live view on: a Foxglove client received {cap['live_received_per_s']} msg/s"
+            if cap["live_view"]
+            else ", live view off"
+        )
+        print(
+            f"capacity: {cap['records_per_s']} records/s, {cap['zenoh_messages_per_s']} zenoh "
+            f"msg/s ({cap['received_per_s']} received), {cap['mcap_messages_per_s']} MCAP msg/s"
+            + viewer
+        )
     return 0
