@@ -169,10 +169,14 @@ class FoxgloveClient:
         """Bytes as they are (a test's malformed frames)."""
         self.sock.sendall(data)
 
-    def close(self) -> None:
-        """Send a close frame (1000) and close the socket."""
-        with contextlib.suppress(OSError):
+    def close(self, timeout: float = 1.0) -> None:
+        """The closing handshake: send a close frame (1000), read until the server's, close
+        the socket."""
+        with contextlib.suppress(OSError, Closed, TimeoutError):
             self.sock.sendall(frame(CLOSE, struct.pack(">H", 1000)))
+            end = time.monotonic() + timeout
+            while (rest := end - time.monotonic()) > 0:
+                self.recv(rest)
         self.sock.close()
 
     # ------------------------------------------------------------ foxglove.websocket.v1

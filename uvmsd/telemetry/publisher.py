@@ -49,7 +49,8 @@ log = logging.getLogger(__name__)
 
 POLL_S = 0.01  # s between drains
 NICE = 10  # scheduling niceness added to the publisher process
-READ_LIMIT = 4096  # records per drain at most
+READ_LIMIT = 256  # records per read at most
+STEP_S = 0.05  # s of record draining per step at most: commands and status are never starved
 SCENE_PERIOD_S = 0.2  # the scene carries the tool target and paths
 EVENT_KEEP = ("name", "stamp", "kind", "source")  # never cut from an event
 RECORD_KEEP = ("stamp", "key", "via", "accepted")  # never cut from a command record
@@ -206,7 +207,8 @@ class Publisher:
         """One drain: records, the control side's messages, commands, queries, periodic topics."""
         now_ns = time.time_ns()
         lag = 0 if final else 1
-        while self.ring.pending(lag):
+        until = time.monotonic() + STEP_S
+        while self.ring.pending(lag) and (final or time.monotonic() < until):
             self._records(now_ns, lag)
         self._messages(final)
         for kind, sub in self.subscribers.items():
@@ -218,6 +220,10 @@ class Publisher:
             while (query := q.try_recv()) is not None:
                 self._reply(topic, query)
         self._periodic(time.monotonic())
+
+    def behind(self) -> bool:
+        """Whether records wait already (the next step should not wait ``POLL_S``)."""
+        return self.ring.pending(1) > 0
 
     def _records(self, now_ns: int, lag: int) -> None:
         seq, block = self.ring.read(lag, READ_LIMIT)
@@ -488,7 +494,8 @@ def run(
                 if str(exc) != last_error:
                     log.exception("telemetry step failed")
                     last_error = str(exc)
-            time.sleep(POLL_S)
+            if not publisher.behind():
+                time.sleep(POLL_S)
     finally:
         publisher.close()
         down.cancel_join_thread()  # undelivered commands are moot once we stop
