@@ -413,3 +413,21 @@ def test_foxglove_config_is_strict_with_file_and_line(
 def test_default_foxglove_config() -> None:
     f = load(None).telemetry.foxglove
     assert (f.enabled, f.host, f.port) == (True, "127.0.0.1", 8765)
+
+
+def test_the_control_process_never_loads_the_sdk(tmp_path: Path) -> None:
+    code = (
+        "import sys\n"
+        "from tests.test_telemetry_support import free_port, telemetry_config\n"
+        "import uvmsd.daemon\n"
+        "from uvmsd.telemetry import TelemetryLink\n"
+        "with TelemetryLink.start(telemetry_config(free_port()), 6, record_dir=sys.argv[1]):\n"
+        "    pass\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] == 'foxglove'))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path)], cwd=ROOT,
+                         capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.strip() == "[]"
+    (path,) = tmp_path.glob("*.mcap")
+    kinds = {json.loads(m.data)["kind"] for m in read_messages(path) if m.topic == "/events"}
+    assert "live_view_started" in kinds  # the telemetry process did start the server

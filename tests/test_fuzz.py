@@ -445,10 +445,11 @@ payloads = st.one_of(
 
 def _check_accepted(kind: str, command: dict[str, Any], xyz: np.ndarray | None) -> None:
     if kind == "mode":
-        assert command == {"kind": "mode", "mode": command["mode"]}
+        assert command == {"kind": "mode", "mode": command["mode"], "id": command["id"]}
         assert command["mode"] in ("hold", "track", "stop")
         return
     assert command["kind"] == "target" and xyz is not None
+    assert set(command) == {"kind", "p", "R", "duration", "id"}
     p, R, duration = np.array(command["p"]), np.array(command["R"]), command["duration"]
     assert p.shape == (3,) and R.shape == (3, 3)
     assert np.isfinite(p).all() and np.isfinite(R).all() and math.isfinite(duration)

@@ -63,9 +63,12 @@ def table(name: str, latest: dict[str, Any], counts: dict[str, int]) -> str:
     if st:
         lines.append(
             f"status  {json.dumps(st.get('daemon', {}))}  dropped {st.get('dropped')}  "
-            f"commands {'on' if st.get('commands_enabled') else 'off'}  "
-            f"recording {st.get('recording')}"
+            f"commands {'on' if st.get('commands_enabled') else 'off'} "
+            f"(rejected {st.get('rejected_commands', 0)})  recording {st.get('recording')}"
         )
+        live = st.get("foxglove") or {}
+        if live.get("enabled"):
+            lines.append(f"live    {live.get('url') or 'unavailable: ' + str(live.get('error'))}")
     ev = latest.get("events")
     if ev:
         extra = {k: v for k, v in ev.items() if k not in ("name", "stamp", "kind", "source")}

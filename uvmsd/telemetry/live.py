@@ -37,7 +37,6 @@ class _Listener(ServerListener):
         self.channels: dict[tuple[int, int], str] = {}
         self.inbox: queue.Queue[tuple[str, bytes]] = queue.Queue(QUEUE)
         self.overflow = 0  # client commands dropped on a full inbox
-        self.ignored = 0  # messages on a topic that is not a command topic
         self._lock = threading.Lock()
 
     def on_client_advertise(self, client: Client, channel: ClientChannel) -> None:
@@ -52,8 +51,7 @@ class _Listener(ServerListener):
         with self._lock:
             topic = self.channels.get((client.id, client_channel_id))
         if not self.accept or topic not in COMMAND_TOPICS:
-            self.ignored += 1
-            return
+            return  # commands off, or a topic that is not a command's
         try:
             self.inbox.put_nowait((topic, bytes(data)))
         except queue.Full:
