@@ -137,6 +137,9 @@ def add_arguments(parser: Any) -> None:
     parser.add_argument("--no-telemetry", action="store_true", help="telemetry and recording off")
     parser.add_argument("--foxglove-client", action="store_true",
                         help="each rate without and with a Foxglove client subscribed to all")
+    parser.add_argument("--rounds", type=int, default=1,
+                        help="repeat every rate (with --foxglove-client: the pair, in "
+                             "alternating order) this many times (default 1)")
 
 
 def main(args: Any, cfg: Any) -> int:
@@ -146,8 +149,9 @@ def main(args: Any, cfg: Any) -> int:
     if args.foxglove_client:
         cfg = with_live_port(cfg)
     results = []
-    for rate in rates:
-        for client in clients:
+    runs = [(rate, k) for k in range(max(args.rounds, 1)) for rate in rates]
+    for rate, k in runs:
+        for client in clients if k % 2 == 0 else clients[::-1]:
             if not args.json:
                 print(f"loop at {rate:g} Hz for {args.seconds:g} s"
                       f"{' with a Foxglove client' if client else ''} ...",
