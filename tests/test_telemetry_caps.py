@@ -160,6 +160,15 @@ def test_capped_is_valid_json_within_the_cap_keeping_what_it_must(
         assert set(value) == set(obj) | {"truncated"}
 
 
+def test_capped_with_more_fields_than_fit_keeps_what_it_must() -> None:
+    obj = {f"f{i}": "z" * 100 for i in range(200)}
+    data = capped({**obj, "kind": "k"}, 600, keep=("kind",))
+    assert json.loads(data) == {"kind": "k", "truncated": True}
+    few = capped({**{f"f{i}": "z" * 100 for i in range(60)}, "kind": "k"}, 600, keep=("kind",))
+    assert len(few) <= 600 and set(json.loads(few)) == {*(f"f{i}" for i in range(60)), "kind",
+                                                         "truncated"}
+
+
 def test_capped_refuses_when_the_kept_fields_alone_are_too_long() -> None:
     with pytest.raises(ValueError):
         capped({"name": "n" * 1000, "x": 1}, 512, keep=("name",))

@@ -107,6 +107,8 @@ def _clip(text: str, budget: int) -> str:
     """The longest prefix of ``text`` (plus ``ELLIPSIS``) whose JSON form fits ``budget`` bytes."""
     if len(json.dumps(text)) <= budget:
         return text
+    if budget < len(json.dumps(ELLIPSIS)):
+        return ""
     lo, hi = 0, min(len(text), budget)
     while lo < hi:  # escapes make the JSON longer than the text: search the cut
         mid = (lo + hi + 1) // 2
@@ -122,8 +124,8 @@ def capped(obj: dict[str, Any], cap: int, keep: tuple[str, ...] = ()) -> bytes:
 
     Fields in ``keep`` stay whole; the others share what is left, the shortest first: one that
     fits its share stays as it is, a longer one becomes a prefix of its JSON text (a string
-    ending in ``...``); ``"truncated": true`` is added. Raises ValueError when the kept fields
-    alone do not fit.
+    ending in ``...``); ``"truncated": true`` is added. When even their names do not fit, only
+    the kept fields remain. Raises ValueError when the kept fields alone do not fit.
     """
     data = dumps(obj)
     if len(data) <= cap:
@@ -137,8 +139,13 @@ def capped(obj: dict[str, Any], cap: int, keep: tuple[str, ...] = ()) -> bytes:
     out.update({k: "" for k in texts})
     out["truncated"] = True
     room = cap - len(dumps(out))
-    if room < 0:
-        raise ValueError(f"the kept fields alone take more than {cap} bytes")
+    if room < 0:  # too many fields even when empty: keep what must stay
+        out = {k: obj[k] for k in obj if k in keep}
+        out["truncated"] = True
+        data = dumps(out)
+        if len(data) > cap:
+            raise ValueError(f"the kept fields alone take more than {cap} bytes")
+        return data
     order = sorted(texts, key=lambda k: len(texts[k]))
     for i, k in enumerate(order):
         share = room // (len(order) - i) + 2  # + 2: the quotes of "" are already counted

@@ -1,13 +1,15 @@
-"""The live view: a Foxglove WebSocket server (``foxglove-sdk``, protocol foxglove.websocket.v1).
+"""The live view: a Foxglove WebSocket server (``foxglove-sdk``; the ws-protocol v1 messages,
+negotiated as subprotocol ``foxglove.sdk.v1`` by SDK 0.30).
 
 It serves the MCAP record's topics (:data:`TOPICS`: ``/state``, ``/timing``, ``/status``,
 ``/events``, ``/tf``, ``/scene``) with the same JSON Schemas and the same bytes, so one layout
 opens both. It runs in the telemetry publisher process only, on the SDK's own threads; the
-publisher's thread hands it encoded messages (:meth:`LiveView.log`, cheap when no client
-subscribes). With commands enabled it advertises ``clientPublish``: messages a client publishes
-on ``/cmd/target`` or ``/cmd/mode`` wait in a bounded queue (:meth:`LiveView.commands`) for the
-publisher's thread, which puts them through the same :class:`CommandGate` as zenoh's. Nothing a
-client sends reaches the control process unvalidated.
+publisher's thread hands it encoded messages (:meth:`LiveView.log`; the SDK sends each to the
+clients subscribed to its topic and drops it when there are none). With commands enabled it
+advertises ``clientPublish``: messages a client publishes on ``/cmd/target`` or ``/cmd/mode``
+wait in a bounded queue (:meth:`LiveView.commands`) for the publisher's thread, which puts them
+through the same :class:`CommandGate` as zenoh's. Nothing a client sends reaches the control
+process unvalidated.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from .schemas import schema_text
 TOPICS = tuple(topic for topic in CHANNELS if topic != "/commands")
 COMMAND_TOPICS = {"/cmd/target": "target", "/cmd/mode": "mode"}
 QUEUE = 16  # client commands waiting for the publisher's thread
+MAX_CLIENT_CHANNELS = 256  # client channels remembered at most (a flood of advertisements)
 
 
 class _Listener(ServerListener):
@@ -41,7 +44,8 @@ class _Listener(ServerListener):
 
     def on_client_advertise(self, client: Client, channel: ClientChannel) -> None:
         with self._lock:
-            self.channels[(client.id, channel.id)] = channel.topic
+            if len(self.channels) < MAX_CLIENT_CHANNELS:
+                self.channels[(client.id, channel.id)] = channel.topic
 
     def on_client_unadvertise(self, client: Client, client_channel_id: int) -> None:
         with self._lock:
