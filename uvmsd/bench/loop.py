@@ -57,7 +57,8 @@ def bare_sleep_loop(rate_hz: float, seconds: float) -> np.ndarray:
     return out[0]
 
 
-def _free_port() -> int:
+def free_port() -> int:
+    """A free TCP port on 127.0.0.1."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -66,7 +67,7 @@ def _free_port() -> int:
 def with_live_port(cfg: Any) -> Any:
     """``cfg`` with the live view's server on and on a free loopback port."""
     t = cfg.telemetry
-    f = dataclasses.replace(t.foxglove, enabled=True, host="127.0.0.1", port=_free_port())
+    f = dataclasses.replace(t.foxglove, enabled=True, host="127.0.0.1", port=free_port())
     return dataclasses.replace(cfg, telemetry=dataclasses.replace(t, foxglove=f))
 
 

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import socket
 import tempfile
 import time
 from typing import Any
@@ -27,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from ..telemetry import TelemetryLink
+from .loop import free_port, start_client
 
 NAME = "telemetry"
 HELP = "control-loop wake-up p99 with telemetry on vs off (ratio), and messages per second"
@@ -36,9 +36,7 @@ SPIN_S = 200e-6  # s of spinning before each deadline
 
 def free_endpoint() -> str:
     """A zenoh endpoint on a free loopback TCP port."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    return f"tcp/127.0.0.1:{free_port()}"
 
 
 def bench_config(cfg: Any, endpoint: str, live: bool = False, **telemetry: Any) -> Any:
@@ -54,8 +52,7 @@ def bench_config(cfg: Any, endpoint: str, live: bool = False, **telemetry: Any) 
         gossip=False,
         config_file="",
     )
-    port = int(free_endpoint().rsplit(":", 1)[1])
-    f = dataclasses.replace(t.foxglove, enabled=live, host="127.0.0.1", port=port)
+    f = dataclasses.replace(t.foxglove, enabled=live, host="127.0.0.1", port=free_port())
     t = dataclasses.replace(t, enabled=True, zenoh=z, foxglove=f, **telemetry)
     return dataclasses.replace(cfg, telemetry=t)
 
@@ -135,7 +132,6 @@ def capacity(cfg: Any, seconds: float, live: bool = False) -> dict[str, Any]:
     """Records, zenoh messages and MCAP messages per second at full producer speed; with
     ``live`` a Foxglove client subscribed to everything, and what it received per second."""
     from ..telemetry.session import open_session
-    from .loop import start_client
 
     n = len(cfg.manipulator.links)
     endpoint = free_endpoint()

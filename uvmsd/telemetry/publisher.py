@@ -120,6 +120,7 @@ class Publisher:
         self.live: Any = None  # the Foxglove server (uvmsd.telemetry.live.LiveView)
         self.live_note: dict[str, Any] = {"enabled": self.tcfg.foxglove.enabled}
         self.rejected = 0
+        self.cut_short = False
         self.state_gate = _Decimator(self.tcfg.state_rate_hz)
         self.frames_gate = _Decimator(mcap.frames_hz)
         self.offset_ns: int | None = None
@@ -210,6 +211,7 @@ class Publisher:
         until = time.monotonic() + STEP_S
         while self.ring.pending(lag) and (final or time.monotonic() < until):
             self._records(now_ns, lag)
+        self.cut_short = self.ring.pending(lag) > 0 and time.monotonic() >= until
         self._messages(final)
         for kind, sub in self.subscribers.items():
             while (sample := sub.try_recv()) is not None:
@@ -222,8 +224,8 @@ class Publisher:
         self._periodic(time.monotonic())
 
     def behind(self) -> bool:
-        """Whether records wait already (the next step should not wait ``POLL_S``)."""
-        return self.ring.pending(1) > 0
+        """Whether the last step left records for lack of time (the next should not wait)."""
+        return self.cut_short
 
     def _records(self, now_ns: int, lag: int) -> None:
         seq, block = self.ring.read(lag, READ_LIMIT)
