@@ -431,3 +431,43 @@ def test_the_control_process_never_loads_the_sdk(tmp_path: Path) -> None:
     (path,) = tmp_path.glob("*.mcap")
     kinds = {json.loads(m.data)["kind"] for m in read_messages(path) if m.topic == "/events"}
     assert "live_view_started" in kinds  # the telemetry process did start the server
+
+
+def test_the_run_summary_counts_the_gate_rejections_of_client_commands(tmp_path: Path) -> None:
+    port = free_port()
+    text = DEFAULT_CONFIG.read_text().replace(
+        "foxglove: {enabled: true, host: 127.0.0.1, port: 8765}",
+        f"foxglove: {{enabled: true, host: 127.0.0.1, port: {port}}}\n"
+        "  commands: {enabled: true}",
+    ).replace(
+        "telemetry:\n  enabled: true",
+        f"telemetry:\n  enabled: true\n  zenoh: {{listen: [tcp/127.0.0.1:{free_port()}]}}",
+    )
+    config = tmp_path / "odin.yaml"
+    config.write_text(text)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "uvmsd.cli", "run", "-c", str(config), "--record",
+         str(tmp_path / "records"), "--duration", "8", "--json"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        client = connect(port, timeout=40.0)
+        client.advertise(1, "/cmd/mode", "uvms.cmd.Mode")
+        time.sleep(0.5)
+        client.publish(1, b'{"mode": "dance", "id": "bad"}')  # the gate rejects it
+        time.sleep(0.7)  # past the rate limit
+        client.publish(1, b'{"mode": "hold", "id": "good"}')  # the daemon holds already: ok
+        time.sleep(0.5)
+        client.close()
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err[-2000:]
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["refused_commands"] == 1
+    (path,) = (tmp_path / "records").glob("*.mcap")
+    verdicts = [json.loads(m.data) for m in read_messages(path) if m.topic == "/commands"]
+    assert [(v["id"], v["accepted"], v["via"]) for v in verdicts] == [
+        ("bad", False, "foxglove"), ("good", True, "foxglove")]
