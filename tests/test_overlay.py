@@ -7,8 +7,11 @@ import json
 from pathlib import Path
 
 import pytest
+import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from uvmsd.config import ConfigError, load_config
+from uvmsd.config import ConfigError, engine, load_config
 from uvmsd.scenario import load_scenario
 from uvmsd.telemetry.encode import dumps
 
@@ -172,3 +175,28 @@ def test_the_hil_config_is_the_odin_config_with_its_backend_and_joint_watchdog()
         d["loop"]["watchdog"].pop("joint_timeout_ticks")
     assert hil == odin
     assert len((CONFIG / "odin-hil.yaml").read_text().splitlines()) < 40
+
+
+# ------------------------------------------------------------------ the merge rule, fuzzed
+
+_KEYS = st.sampled_from(["a", "b", "c", "d"])
+_LEAF = st.one_of(st.integers(-5, 5), st.none(), st.lists(st.integers(0, 3), max_size=3))
+_TREE = st.recursive(_LEAF, lambda inner: st.dictionaries(_KEYS, inner, max_size=4),
+                     max_leaves=12)
+
+
+def _reference(base: object, over: object) -> object:
+    """The documented rule on plain values: mappings merge key by key, the rest is replaced."""
+    if isinstance(base, dict) and isinstance(over, dict):
+        return {**base, **{k: _reference(base[k], v) if k in base else v
+                           for k, v in over.items()}}
+    return over
+
+
+@settings(max_examples=200, deadline=None)
+@given(base=st.dictionaries(_KEYS, _TREE, max_size=4),
+       over=st.dictionaries(_KEYS, _TREE, max_size=4))
+def test_the_merge_is_the_documented_rule(base: dict, over: dict):
+    nodes = [engine._compose(yaml.safe_dump(d), name) for d, name in ((base, "b"), (over, "o"))]
+    merged = yaml.SafeLoader("").construct_document(engine._merge(*nodes))
+    assert merged == _reference(base, over)
