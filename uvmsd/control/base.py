@@ -23,7 +23,13 @@ import numpy as np
 
 from uvmsd.model import ModelData, UvmsModel
 
-from .laws import TaskIntegral, joint_acceleration_bounds, posture_acceleration, vehicle_wrench
+from .laws import (
+    TaskIntegral,
+    joint_acceleration_bounds,
+    posture_acceleration,
+    vehicle_wrench,
+    vehicle_wrench_eq66,
+)
 from .settings import ControlSettings
 from .types import ControlOutput, StateEstimate, ToolReference
 
@@ -61,6 +67,7 @@ class Controller:
         self.K_d = _as6(settings.K_d)
         self.K_v = _as6(settings.K_v)
         self.K_vd = _as6(settings.K_vd)
+        self.K_p = _as6(settings.K_p)
         self.task_rows = 6 if settings.task == "pose" else 3
         if settings.q_0 is not None and len(settings.q_0) != n:
             raise ValueError(f"q_0: expected {n} values (one per joint), found {len(settings.q_0)}")
@@ -69,8 +76,10 @@ class Controller:
         self.tau_v: np.ndarray | None = None if settings.passive else np.zeros(6)
         self.u_slow = np.zeros(n)
         self.u_slow_saturated = False
+        self.u_slow_active = False
         self._mu = np.zeros(6 + n)
         self._zero_n = np.zeros(n)
+        self._zero6 = np.zeros(6)
         self._reset_counters()
 
     def _reset_counters(self) -> None:
@@ -94,7 +103,7 @@ class Controller:
         self.u_slow_saturated = False
         self.integral.reset()
         self._t_fast = math.nan
-        self.tau_v = None if s.passive else self._vehicle_wrench(estimate)
+        self.tau_v = None if s.passive else self._vehicle_wrench(estimate, None)
         self._reset_counters()
         self._reset(estimate, reference)
 
@@ -105,7 +114,7 @@ class Controller:
         try:
             with np.errstate(all="ignore"):
                 if not self.settings.passive:
-                    self.tau_v = self._vehicle_wrench(estimate)
+                    self.tau_v = self._vehicle_wrench(estimate, data)
                 self._slow(t, estimate, data)
             held = self.u_slow if self.tau_v is None else np.concatenate((self.u_slow, self.tau_v))
             if not np.isfinite(held).all():
@@ -196,11 +205,22 @@ class Controller:
             u=u_lim,
             torque_saturated=saturated,
             joint_limited=limited,
+            u_slow_active=self.u_slow_active,
         )
 
-    def _vehicle_wrench(self, estimate: StateEstimate) -> np.ndarray:
-        """Eq. 48 (with the optional damping ``K_vd``) at the estimate."""
-        return vehicle_wrench(estimate.eta, self.eta_d, self.K_v, estimate.nu, self.K_vd)
+    def _vehicle_wrench(self, estimate: StateEstimate, data: ModelData | None) -> np.ndarray:
+        """Eq. 48 (with the optional damping ``K_vd``) at the estimate; with Eq. 66's ``K_p``
+        the gain is ``M11 J_v^-1 K_p`` (``M11`` of ``data``; zero before the first slow tick).
+        Zero when only the reaction feed-forward is on."""
+        s = self.settings
+        if not s.vehicle_feedback:
+            return np.zeros(6)
+        if not any(s.K_p):
+            return vehicle_wrench(estimate.eta, self.eta_d, self.K_v, estimate.nu, self.K_vd)
+        if data is None:
+            return np.zeros(6)
+        tau_v = vehicle_wrench_eq66(estimate.eta, self.eta_d, self.K_p, data.M11)
+        return tau_v + vehicle_wrench(estimate.eta, self.eta_d, self._zero6, estimate.nu, self.K_vd)
 
     def _friction(self, qdot: np.ndarray) -> np.ndarray:
         """Joint friction feed-forward ``F_v qdot + F_c tanh(qdot / v_s)`` (N m) at the velocity

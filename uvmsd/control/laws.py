@@ -46,6 +46,16 @@ def vehicle_wrench(
     return -J_v_inv(eta) @ e
 
 
+def vehicle_wrench_eq66(
+    eta: np.ndarray, eta_d: np.ndarray, K_p: np.ndarray, M11: np.ndarray
+) -> np.ndarray:
+    """Eq. 48 with Eq. 66's gain relation ``J_v^-1 K_v = M11(q) J_v^-1 K_p``: ``tau_v =
+    -M11 J_v^-1 K_p (eta - eta_d)`` (body wrench, N and N m; ``K_p`` in 1/s^2 per ``eta`` row),
+    so that with ``u_slow`` the vehicle obeys ``e_ddot + K_d e_dot + K_p e = -J_v M11^-1 M12
+    u_fast`` (Eq. 66)."""
+    return -M11 @ (J_v_inv(eta) @ (K_p * vehicle_error(eta, eta_d)))
+
+
 def tool_acceleration_ref(
     p_d: np.ndarray,
     R_d: np.ndarray,
@@ -141,8 +151,11 @@ def vehicle_damping_reference(eta: np.ndarray, nu: np.ndarray, K_d: np.ndarray) 
     """Body acceleration that damps the vehicle: ``nu_dot_ref = J_v^-1 (eta_ddot_ref -
     J_v_dot nu)`` with ``eta_ddot_ref = -K_d eta_dot`` (Eqs. 64-65; body axes, m/s^2, rad/s^2).
 
-    The paper prints ``(eta_ddot)_ref = K_d eta_dot``; with ``K_d`` positive that accelerates
-    the vehicle, so the sign here is the damping one.
+    The paper prints ``(eta_ddot)_ref = K_d eta_dot`` and ``u = +M12# {M11 J_v^-1 (eta_ddot_ref
+    + J_v_dot nu) - h1}``; with Eq. 55's ``-M12 u`` on the right that gives ``eta_ddot =
+    -K_d eta_dot``: the printed law damps. Here the minus sign sits in ``eta_ddot_ref`` (and
+    ``-J_v_dot nu``, ``u = -M12# (M11 nu_dot_ref + h1)``): the same law with three signs
+    flipped that cancel (``tests/test_control_paper.py`` checks both).
     """
     eta_dot = J_v(eta) @ nu
     return J_v_inv(eta) @ (-K_d * eta_dot - J_v_dot(eta, nu) @ nu)
@@ -183,34 +196,89 @@ def h1_to_cancel(
     return part
 
 
+def slow_authority(
+    data: ModelData, dofs: tuple[int, ...], length: float, N: np.ndarray | None = None
+) -> np.ndarray:
+    """The matrix ``A = S (M11^-1 M12)[dofs] N`` through which ``u_slow`` reaches the vehicle
+    (Eq. 57's matrix, made exact): by Eqs. 55-56 ``nu_dot = -M11^-1 (M12 u + h1 - tau_v)``, so
+    ``-A`` maps ``u_slow`` (rad/s^2) to the vehicle acceleration on the damped DOF.
+
+    ``N`` (n x n) is the task null-space projector that ``u_slow`` passes through when the tool
+    task leaves joint freedom (3-D task or n > 6), ``None`` when it is added directly. ``S``
+    makes the rows one unit: linear rows in m/s^2, angular rows times ``length`` (m, the lever
+    from the body origin to the tool) so that they too are an acceleration at the tool, m/s^2.
+    ``A`` is then in (m/s^2)/(rad/s^2) = m/rad throughout.
+    """
+    A = data.M11_inv_M12[list(dofs)]
+    if N is not None:
+        A = A @ N
+    scale = np.array([1.0 if i < 3 else length for i in dofs])
+    return scale[:, None] * A
+
+
 def slow_input(
     data: ModelData,
+    A: np.ndarray,
     nu_dot_ref: np.ndarray,
     h1_part: np.ndarray,
     dofs: tuple[int, ...],
+    length: float,
     threshold: float,
-    damping: float,
 ) -> np.ndarray:
-    """Active-damping input ``u_slow`` (Eq. 64, rad/s^2), before its norm limit.
+    """Active-damping input ``u_slow`` (Eq. 64 solved as accelerations, rad/s^2), before its
+    norm limit.
 
-    From Eq. 55, ``M11 nu_dot + h1 - tau_v = -M12 u``; asking ``nu_dot = nu_dot_ref`` on the
-    rows ``dofs`` gives ``u_slow = -M12[dofs]# (M11 nu_dot_ref + h1_part)[dofs]`` with a
-    damped Eq. 58 inverse; ``h1_part`` is the part of ``h1`` to cancel (:func:`h1_to_cancel`).
-    ``tau_v`` stays uncancelled, as in Eq. 66, where the vehicle P controller is the spring of
-    the closed vehicle loop.
+    From Eq. 55, ``nu_dot = -M11^-1 (M12 u + h1 - tau_v)``; asking ``nu_dot = nu_dot_ref`` on
+    the rows ``dofs`` (``h1_part`` the part of ``h1`` to cancel, :func:`h1_to_cancel`) gives
+    ``A u_slow = -S (nu_dot_ref + M11^-1 h1_part)[dofs]`` with ``A`` of :func:`slow_authority`,
+    solved with Eq. 58's inverse damped on ``A``'s own scale (``threshold`` and the largest
+    damping both in m/rad). For all six DOF this is the paper's Eq. 64, ``M12# (M11
+    nu_dot_ref + h1)``; on a subset the force rows ``(M11 nu_dot)[dofs]`` are not the
+    accelerations ``nu_dot[dofs]`` (``M11`` couples surge and pitch through the CG offset and
+    the arm). ``tau_v`` stays uncancelled, as in Eq. 66, where the vehicle P controller is
+    the spring of the closed vehicle loop.
     """
     rows = list(dofs)
-    b = data.M11 @ nu_dot_ref + h1_part
-    A_pinv, _ = sr_pinv(data.M12[rows], threshold, damping)
-    return -(A_pinv @ b[rows])
+    b = nu_dot_ref + np.linalg.solve(data.M11, h1_part)
+    scale = np.array([1.0 if i < 3 else length for i in dofs])
+    A_pinv, _ = sr_pinv(A, threshold, threshold)
+    return -(A_pinv @ (scale * b[rows]))
 
 
-def controllability(
-    data: ModelData, dofs: tuple[int, ...], min_sigma: float
-) -> tuple[CouplingMargin, bool]:
-    """Strong inertial coupling (Eq. 57) on the damped DOF with a numeric margin: full row rank
-    of ``M12[dofs]`` and ``sigma_min >= min_sigma`` (kg m, kg m^2)."""
-    margin = coupling_margin(data.M12, dofs)
+class AuthorityGate:
+    """``u_slow`` on or off by its authority (Eq. 57's margin), with hysteresis.
+
+    On when the margin (smallest singular value of :func:`slow_authority`, m/rad) reaches
+    ``on``; off again when it falls below ``off`` (``off <= on``). ``events`` counts the
+    switches since :meth:`reset`; :meth:`update` returns True on a switch. Real-time.
+    """
+
+    def __init__(self, on: float, off: float):
+        self.on = float(on)
+        self.off = float(off)
+        self.active = False
+        self.events = 0
+
+    def reset(self) -> None:
+        """Off, no switches."""
+        self.active = False
+        self.events = 0
+
+    def update(self, margin: float) -> bool:
+        """Advance with the slow tick's ``margin``; True when the state changed."""
+        active = margin >= self.off if self.active else margin >= self.on
+        changed = active != self.active
+        if changed:
+            self.active = active
+            self.events += 1
+        return changed
+
+
+def controllability(A: np.ndarray, min_sigma: float) -> tuple[CouplingMargin, bool]:
+    """Strong inertial coupling (Eq. 57) on the matrix ``A`` of :func:`slow_authority`: full row
+    rank and ``sigma_min >= min_sigma`` (m/rad: vehicle acceleration at the tool per joint
+    acceleration)."""
+    margin = coupling_margin(A, tuple(range(A.shape[0])))
     return margin, margin.holds and margin.sigma_min >= min_sigma
 
 

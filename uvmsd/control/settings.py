@@ -14,7 +14,7 @@ from typing import Literal
 DOF_NAMES = ("u", "v", "w", "p", "q", "r")
 """Body-fixed vehicle DOF in the order of ``nu`` (surge, sway, heave, roll, pitch, yaw rate)."""
 
-_GAINS_6 = ("K_P", "K_D", "K_I", "K_d", "K_v", "K_vd")
+_GAINS_6 = ("K_P", "K_D", "K_I", "K_d", "K_v", "K_p", "K_vd")
 
 
 def _six(name: str, value: object) -> tuple[float, ...]:
@@ -75,7 +75,8 @@ class ControlSettings:
     """Eq. 62 derivative gain, 1/s, per task row; ``2 sqrt(K_P)`` is critically damped."""
 
     K_I: tuple[float, ...] = (200.0,) * 6
-    """Integral gain added to Eq. 62, 1/s^3, per task row (0 = the paper's PD law). Removes the
+    """Integral gain added to Eq. 62, 1/s^3, per task row. The shipped default 200 makes the
+    tool law PID where the paper's Eq. 62 is PD; ``K_I: 0`` is the paper's law. It removes the
     steady tool error that unmodelled joint friction leaves (see ``laws.TaskIntegral``);
     ``K_I < K_P K_D`` keeps the error dynamics stable."""
 
@@ -103,23 +104,58 @@ class ControlSettings:
     """Eq. 48 vehicle P gain on ``eta - eta_d``: N/m (x y z) and N m/rad (roll pitch yaw).
     All zero = passive vehicle (``tau_v = None``, nothing is sent to the thrusters)."""
 
+    K_p: tuple[float, ...] = (0.0,) * 6
+    """Eq. 66's vehicle gain, 1/s^2, per ``eta`` row: with any non-zero, Eq. 48 takes the
+    paper's relation ``J_v^-1 K_v = M11(q) J_v^-1 K_p`` (``tau_v = -M11 J_v^-1 K_p (eta -
+    eta_d)``, ``M11`` at the slow tick), so that the closed vehicle loop is Eq. 66's
+    ``e_ddot + K_d e_dot + K_p e``. Exclusive with ``K_v``."""
+
     K_vd: tuple[float, ...] = (0.0,) * 6
     """Damping added to Eq. 48 on ``eta_dot``: N s/m (x y z) and N m s/rad (an extension: the
     paper's P law oscillates against thruster lag and MAVLink-rate sensing). 0 = pure Eq. 48;
-    ignored when ``K_v`` is all zero (passive vehicle)."""
+    ignored when ``K_v`` and ``K_p`` are all zero."""
+
+    reaction_feedforward: bool = False
+    """Send the arm's reaction on the vehicle to the thrusters as part of ``tau_v``: ``M12 u +
+    h1'`` (Eq. 46's vehicle rows with ``h1'`` of ``laws.h1_to_cancel``: ``h1`` without the
+    hull's own drag and the static ``g1``), computed at the fast rate from the ``u`` of the
+    tick, so the vehicle does not feel the arm (an extension: the paper's vehicle is passive
+    or P-controlled)."""
+
+    reaction_lead: float = 0.0
+    """How far ahead (s) the reaction wrench is sent: ``w + reaction_lead w_dot`` (``w_dot``
+    low-passed over ``reaction_filter``), so that the planned motion's reaction reaches the
+    vehicle through the wrench path's lag (``wrench_lag``) on time."""
+
+    reaction_filter: float = 0.05
+    """Time constant (s) of the low-pass on the reaction wrench's rate ``w_dot``."""
+
+    wrench_lag: float = 0.0
+    """First-order lag (s) of the wrench path (MANUAL_CONTROL rate and the autopilot's own lag
+    plus the thrusters' ``time_constant``): the fast law's Eqs. 51 and 53 use the wrench this
+    model says has arrived, not the one sent. 0 = what is sent acts at once."""
 
     damp_dofs: tuple[str, ...] | None = None
     """Body DOF that ``u_slow`` damps (Eqs. 57, 64), names from ``u v w p q r`` (indices
     0..5 are accepted and normalized to names). ``None``: all six when the arm has n >= 6
     joints, else the translation ``u v w`` (strong inertial coupling needs n >= l, Eq. 57)."""
 
-    coupling_min_sigma: float = 1e-4
-    """Eq. 57 numeric margin: the coupling holds when ``M12`` restricted to ``damp_dofs`` has
-    full row rank and its smallest singular value is at least this (kg m, kg m^2)."""
+    u_slow_gate_on: float = 0.05
+    """Eq. 57 as a gate: ``u_slow`` is switched on when the smallest singular value of the
+    matrix that maps it to the vehicle's acceleration on ``damp_dofs`` (``(M11^-1 M12)[dofs]``,
+    times the task null-space projector for a 3-D task; angular rows times the tool's lever,
+    see ``laws.slow_authority``) reaches this, in (m/s^2)/(rad/s^2) = m/rad. The default
+    follows the damping map (docs/damping.md): below it active damping buys less vehicle
+    speed than it costs tool error; ODIN + Bravo sits at 0.003-0.009, so ``u_slow`` stays
+    off there. 0 = always on (the paper's law)."""
 
-    coupling_threshold: float = 0.05
-    """Singular value of ``M12[damp_dofs]`` below which its inverse (Eq. 58) is damped
-    (kg m, kg m^2); see ``damping``."""
+    u_slow_gate_off: float = 0.04
+    """``u_slow`` is switched off again when the margin falls below this (m/rad,
+    ``<= u_slow_gate_on``): the hysteresis of the gate."""
+
+    coupling_threshold: float = 0.01
+    """Singular value of the authority matrix (m/rad) below which Eq. 58's inverse is damped;
+    the largest damping is the same value (the inverse is damped on the matrix's own scale)."""
 
     u_slow_limit: float = 5.0
     """Euclidean norm limit of ``u_slow`` (rad/s^2); beyond it ``u_slow`` is scaled down and
@@ -199,12 +235,20 @@ class ControlSettings:
                 raise ValueError(f"q_0: expected finite numbers, found {self.q_0}")
             object.__setattr__(self, "q_0", q_0)
         for name in ("u_slow_limit", "singular_threshold", "coupling_threshold",
-                     "friction_velocity", "joint_limit_time"):
+                     "friction_velocity", "joint_limit_time", "reaction_filter"):
             _check(name, getattr(self, name), strict=True)
-        for name in ("coupling_min_sigma", "integral_limit", "friction_coulomb", "friction_viscous",
+        for name in ("u_slow_gate_on", "u_slow_gate_off", "reaction_lead", "wrench_lag",
+                     "integral_limit", "friction_coulomb", "friction_viscous",
                      "friction_lookahead", "posture_K", "posture_D", "damping",
                      "joint_position_margin", "max_prediction"):
             _check(name, getattr(self, name), strict=False)
+        if self.u_slow_gate_off > self.u_slow_gate_on:
+            raise ValueError(
+                f"u_slow_gate_off: expected <= u_slow_gate_on ({self.u_slow_gate_on}), "
+                f"found {self.u_slow_gate_off}"
+            )
+        if any(self.K_v) and any(self.K_p):
+            raise ValueError("K_p: Eq. 66's gain replaces K_v; set one of them, found both")
         if not 0.0 < self.prediction_blend <= 1.0:
             raise ValueError(f"prediction_blend: expected (0, 1], found {self.prediction_blend}")
         choices = {
@@ -227,6 +271,11 @@ class ControlSettings:
         return tuple(DOF_NAMES.index(name) for name in names)
 
     @property
+    def vehicle_feedback(self) -> bool:
+        """True when Eq. 48 is on (``K_v`` or Eq. 66's ``K_p`` not all zero)."""
+        return any(self.K_v) or any(self.K_p)
+
+    @property
     def passive(self) -> bool:
-        """True when Eq. 48 is off (all ``K_v`` zero): the vehicle gets no wrench command."""
-        return not any(self.K_v)
+        """True when nothing is sent to the thrusters: Eq. 48 off and no reaction feed-forward."""
+        return not (self.vehicle_feedback or self.reaction_feedforward)

@@ -49,6 +49,7 @@ class ControlOutput:
     ``u_fast + u_slow`` unless the soft joint limits (``joint_limited``) or the torque limit
     (``torque_saturated``) changed it; ``saturated`` is either of the two. ``fault``: a
     non-finite input or numerical failure gave the safe output (zero torque).
+    ``u_slow_active``: the authority gate (Eq. 57's margin) has ``u_slow`` on.
     """
 
     tau_m: np.ndarray
@@ -61,3 +62,4 @@ class ControlOutput:
     torque_saturated: bool = False
     joint_limited: bool = False
     fault: bool = False
+    u_slow_active: bool = False
