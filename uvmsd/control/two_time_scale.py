@@ -22,7 +22,8 @@ vehicle P controller (Eq. 53), so that ``q_ddot = u`` and the vehicle obeys
 
 With ``reaction_feedforward`` the arm's reaction ``M12 u + h1'`` (Eq. 46, vehicle rows) is
 added to ``tau_v`` at the fast rate, ``reaction_lead`` seconds ahead, and the fast law models
-the wrench that has arrived through the path's lag (``wrench_lag``).
+the wrench that has arrived through the path's lag (``wrench_lag``); it waits for a vehicle
+estimate that rests on a message (``vehicle_age <= max_prediction``).
 """
 
 from __future__ import annotations
@@ -31,8 +32,8 @@ import math
 
 import numpy as np
 
-from uvmsd.model import ModelData, UvmsModel
-from uvmsd.model.terms import CouplingMargin, h_star
+from uvmsd.model import ModelData, UvmsModel, configuration
+from uvmsd.model.terms import CouplingMargin, h_star, sigma_m
 
 from .base import Controller
 from .laws import (
@@ -83,8 +84,11 @@ class TwoTimeScaleController(Controller):
         self._fast_wrench = settings.reaction_feedforward or settings.wrench_lag > 0.0
         self._reaction = np.zeros(6)  # w = M12 u + h1' of the last tick (N, N m)
         self._reaction_rate = np.zeros(6)  # planned w_dot, low-passed (N/s, N m/s)
-        self._a_d_prev = np.full(6, np.nan)  # the reference acceleration of the last tick
+        self._plan_prev = np.full(6, np.nan)  # M12 u_plan of the last tick
         self._h1_part = np.zeros(6)
+        self._static_0 = np.full(6, np.nan)  # sigma_m at rest at the first fresh slow tick
+        self._eta_0 = np.zeros(6)  # the vehicle pose then
+        self._vehicle_fresh = False  # the vehicle estimate rests on a message (slow tick)
         self._tau_v_arrived = np.zeros(6)  # the wrench path's output, as modelled
 
     def _reset(self, estimate: StateEstimate, reference: ToolReference) -> None:
@@ -97,8 +101,10 @@ class TwoTimeScaleController(Controller):
         self.u_slow_active = False
         self._reaction[:] = 0.0
         self._reaction_rate[:] = 0.0
-        self._a_d_prev[:] = np.nan
+        self._plan_prev[:] = np.nan
         self._h1_part[:] = 0.0
+        self._static_0[:] = np.nan
+        self._vehicle_fresh = False
         self._tau_v_arrived[:] = 0.0 if self.tau_v is None else self.tau_v
 
     def _slow(self, t: float, estimate: StateEstimate, data: ModelData) -> None:
@@ -108,8 +114,10 @@ class TwoTimeScaleController(Controller):
         J_task = self._task_jacobian(data)
         self._inverse.update(J_task)
         self._M11_inv_tau_v = None if self.tau_v is None else np.linalg.solve(data.M11, self.tau_v)
-        if s.reaction_feedforward:
+        self._vehicle_fresh = estimate.vehicle_age <= s.max_prediction
+        if s.reaction_feedforward and self._vehicle_fresh:
             self._h1_part[:] = h1_to_cancel(self.model, data, estimate.nu, False, False)
+            self._h1_part += self._static_change(estimate, data)
         N = None
         if self.task_rows < self.model.n:  # u_slow reaches the plant through the null space
             N = np.eye(self.model.n) - self._inverse.apply(J_task) @ J_task
@@ -179,31 +187,48 @@ class TwoTimeScaleController(Controller):
         out = self._finish(u_fast, u_slow, estimate, data.M_star, b)
         if out.u is not None:
             self._u_prev[:] = out.u
-            if s.reaction_feedforward and out.tau_v is not None:
-                out.tau_v += self._reaction_ahead(data, reference, out.u, J_pinv)
+            if s.reaction_feedforward and out.tau_v is not None and self._vehicle_fresh:
+                a_d = np.concatenate((reference.a, reference.alpha))
+                plan = J_pinv @ (a_d[:k] - bias[:k] - J_task @ u_null) + u_null
+                out.tau_v += self._reaction_ahead(data, reference, out.u, plan)
         return out
 
     def _reaction_ahead(
-        self, data: ModelData, reference: ToolReference, u: np.ndarray, J_pinv: np.ndarray
+        self, data: ModelData, reference: ToolReference, u: np.ndarray, plan: np.ndarray
     ) -> np.ndarray:
         """The arm's reaction on the vehicle ``w = M12 u + h1'`` (Eq. 46, vehicle rows; N, N m,
-        body axes) sent ``reaction_lead`` ahead: ``w + lead M12 J# j_d``, the rate of the
-        planned motion's reaction from the reference's jerk ``j_d`` (the difference of its
-        acceleration over the tick, low-passed over ``reaction_filter``). The reference is
-        noise-free, so the lead does not amplify the feedback's noise. Real-time."""
+        body axes) sent ``reaction_lead`` ahead: ``w + lead w_dot_plan``, the rate of the
+        planned motion's reaction ``M12 u_plan`` (``u_plan = J# (a_d - b)``: the reference's
+        own acceleration, no feedback terms) differenced over the tick and low-passed over
+        ``reaction_filter``. The plan carries no sensing noise, so the lead does not amplify
+        it. Real-time."""
         s = self.settings
         w = data.M12 @ u + self._h1_part
         self._reaction[:] = w
         if s.reaction_lead <= 0.0:
             return w
-        a_d = np.concatenate((reference.a, reference.alpha))
-        if self.dt > 0.0 and np.isfinite(self._a_d_prev).all():
-            jerk = (a_d - self._a_d_prev) / self.dt
-            rate = data.M12 @ (J_pinv @ jerk[: self.task_rows])
+        w_plan = data.M12 @ plan
+        if self.dt > 0.0 and np.isfinite(self._plan_prev).all():
             k = self.dt / (s.reaction_filter + self.dt)
+            rate = (w_plan - self._plan_prev) / self.dt
             self._reaction_rate += k * (rate - self._reaction_rate)
-        self._a_d_prev[:] = a_d
+        self._plan_prev[:] = w_plan
         return w + s.reaction_lead * self._reaction_rate
+
+    def _static_change(self, estimate: StateEstimate, data: ModelData) -> np.ndarray:
+        """How much the arm's weight and buoyancy wrench on the vehicle (``sigma_m`` of
+        Eqs. 41-42 at rest, at the attitude of the start) has changed with the posture since
+        the first slow tick (N, N m, body axes): the hull's hydrostatics carry the trim the run
+        started at, the thrusters the change the arm's motion makes. The attitude stays that of
+        the start: the arm's weight is part of the vehicle's righting moment, kept."""
+        if not np.isfinite(self._static_0).all():
+            self._eta_0[:] = estimate.eta
+        zero = np.zeros(self.model.nv)
+        qpin = configuration(self._eta_0, estimate.q)
+        static = sigma_m(self.model, data, qpin, zero, zero)
+        if not np.isfinite(self._static_0).all():
+            self._static_0[:] = static
+        return static - self._static_0
 
     def _arrived_wrench(self) -> np.ndarray:
         """The wrench the vehicle feels now, as the first-order model of the wrench path says
