@@ -24,6 +24,7 @@ from uvmsd.control.laws import (
     h1_to_cancel,
     joint_acceleration_bounds,
     nu_dot_eq51,
+    slow_authority,
     tool_acceleration_ref,
     vehicle_damping_reference,
     vehicle_wrench,
@@ -44,6 +45,7 @@ ROOT = Path(__file__).resolve().parents[1]
 Q_NOMINAL = np.array([0.1, 1.8, 1.0, 1.3, 1.3, -1.0])  # well-conditioned Bravo posture
 Q_HANGING = np.array([0.0, 0.5, 1.0, 0.0, 0.5, 0.0])
 NAMES = ("two_time_scale", "no_damping", "fixed_base")
+ALWAYS_ON = {"u_slow_gate_on": 0.0, "u_slow_gate_off": 0.0}  # u_slow on whatever its authority
 
 # A 4-DOF arm (Reach Alpha 5-like) on an ODIN-like vehicle: n = 4 < 6 = l.
 FOUR_DOF = """
@@ -227,30 +229,36 @@ def test_sr_pinv_exact_when_regular_damped_when_singular():
 # ------------------------------------------------------------------------ Eq. 57
 
 
+def _authority(data, est, dofs):
+    return slow_authority(data, dofs, max(float(np.linalg.norm(data.p_e - est.eta[:3])), 0.1))
+
+
 def test_controllability_default_arm_all_six(model):
     for q in (Q_NOMINAL, Q_HANGING, np.zeros(6)):
-        data, _, _ = _evaluate(model, StateEstimate(np.zeros(6), np.zeros(6), q, np.zeros(6)))
-        margin, ok = controllability(data, (0, 1, 2, 3, 4, 5), 1e-4)
+        est = StateEstimate(np.zeros(6), np.zeros(6), q, np.zeros(6))
+        data, _, _ = _evaluate(model, est)
+        margin, ok = controllability(_authority(data, est, (0, 1, 2, 3, 4, 5)), 1e-6)
         assert ok and margin.holds and margin.rank == 6, (q, margin)
     rng = np.random.default_rng(4)
     for _ in range(20):  # rank 6 at random postures (Eq. 57 "for all q", sampled)
         est = _state(model, rng, q=rng.uniform(-3, 3, 6))
         data, _, _ = _evaluate(model, est)
-        assert controllability(data, (0, 1, 2, 3, 4, 5), 0.0)[0].holds
+        assert controllability(_authority(data, est, (0, 1, 2, 3, 4, 5)), 0.0)[0].holds
 
 
 def test_controllability_four_dof_arm(model4):
     for q in (np.zeros(4), np.array([0.3, 0.5, 0.8, 0.4])):
         est = StateEstimate(np.zeros(6), np.zeros(6), q, np.zeros(4))
         data, _, _ = _evaluate(model4, est)
-        margin, ok = controllability(data, (0, 1, 2, 3, 4, 5), 1e-4)
+        margin, ok = controllability(_authority(data, est, (0, 1, 2, 3, 4, 5)), 1e-6)
         assert not ok and not margin.holds and margin.rank <= 4 < margin.required
-        margin3, ok3 = controllability(data, (0, 1, 2), 1e-4)
+        margin3, ok3 = controllability(_authority(data, est, (0, 1, 2)), 1e-6)
         assert ok3 and margin3.rank == 3
     all_six = ControlSettings(damp_dofs=("u", "v", "w", "p", "q", "r"))
     c = make_controller("two_time_scale", model4, all_six)
     out = _run(c, est, ToolReference(p=data.p_e.copy(), R=data.R_e.copy()), data)
     assert not c.controllable and not out.fault  # reported, still a bounded output
+    assert not out.u_slow_active  # the gate keeps u_slow off
     assert np.all(np.abs(out.tau_m) <= model4.tau_max)
 
 
@@ -286,7 +294,7 @@ def test_two_time_scale_tool_acceleration(model):
     the task's null space, p_ddot = a_ref exactly."""
     rng = np.random.default_rng(6)
     for task in ("pose", "position"):
-        c = make_controller("two_time_scale", model, ControlSettings(task=task))
+        c = make_controller("two_time_scale", model, ControlSettings(task=task, **ALWAYS_ON))
         for _ in range(10):
             est = _state(model, rng)
             data, qpin, mu = _evaluate(model, est)
@@ -333,17 +341,18 @@ def test_u_slow_decelerates_the_vehicle(model):
         ref = ToolReference(p=data.p_e.copy(), R=data.R_e.copy(), v=(data.J_e @ mu)[:3])
         nu_dots = {}
         for name in ("two_time_scale", "no_damping"):
-            out = _run(make_controller(name, model, ControlSettings()), est, ref, data)
+            out = _run(make_controller(name, model, ControlSettings(**ALWAYS_ON)), est, ref, data)
             nu_dots[name] = _tool_acceleration(model, data, qpin, mu, out.tau_m, None)[1][:6]
         delta = nu_dots["two_time_scale"] - nu_dots["no_damping"]
         assert delta[axis] * est.nu[axis] < 0, (axis, delta)
 
 
 def test_u_slow_imposes_nu_dot_ref_on_damped_rows(model):
-    """Eq. 55 on the damped rows S: S M11 (nu_dot - nu_dot_nd) = S (M11 nu_dot_ref + h1')
-    exactly when u_slow is unsaturated and M12[S] well conditioned."""
+    """Eq. 55 on the damped rows S, as accelerations: S (nu_dot - nu_dot_nd) = S (nu_dot_ref +
+    M11^-1 h1') exactly when u_slow is unsaturated and its inverse undamped (gate forced on)."""
     rng = np.random.default_rng(9)
-    s = ControlSettings(damp_dofs=("u", "v", "w"), u_slow_limit=1e6, task="position")
+    s = ControlSettings(damp_dofs=("u", "v", "w"), u_slow_limit=1e6, coupling_threshold=1e-9,
+                        u_slow_gate_on=0.0, u_slow_gate_off=0.0)
     rows = [0, 1, 2]
     for _ in range(5):
         est = _state(model, rng, nu_scale=0.05)
@@ -358,9 +367,10 @@ def test_u_slow_imposes_nu_dot_ref_on_damped_rows(model):
         nd_tau = data.M_star @ (out_nd.u_fast + tts.u_slow) + data.h_star
         _, mu_dot_tts = _tool_acceleration(model, data, qpin, mu, nd_tau, None)
         _, mu_dot_nd = _tool_acceleration(model, data, qpin, mu, out_nd.tau_m, None)
-        lhs = (data.M11 @ (mu_dot_tts[:6] - mu_dot_nd[:6]))[rows]
+        lhs = (mu_dot_tts[:6] - mu_dot_nd[:6])[rows]
         nu_dot_ref = vehicle_damping_reference(est.eta, est.nu, tts.K_d)
-        rhs = (data.M11 @ nu_dot_ref + h1_to_cancel(model, data, est.nu, False, False))[rows]
+        h1p = h1_to_cancel(model, data, est.nu, False, False)
+        rhs = (nu_dot_ref + np.linalg.solve(data.M11, h1p))[rows]
         np.testing.assert_allclose(lhs, rhs, atol=1e-8)
 
 
@@ -369,7 +379,7 @@ def test_u_slow_is_held_between_slow_ticks_and_limited(model):
     est = _state(model, rng, nu_scale=0.3)
     data, _, _ = _evaluate(model, est)
     ref = _reference_near(data, rng)
-    c = make_controller("two_time_scale", model, ControlSettings(u_slow_limit=0.5))
+    c = make_controller("two_time_scale", model, ControlSettings(u_slow_limit=0.5, **ALWAYS_ON))
     out = _run(c, est, ref, data)
     assert out.u_slow_saturated and c.u_slow_saturation_count == 1
     assert np.linalg.norm(c.u_slow) == pytest.approx(0.5)
