@@ -203,11 +203,18 @@ manipulator:
 control:
   controller: two_time_scale      # two_time_scale | no_damping | fixed_base (default two_time_scale)
   # u_slow (Eqs. 64-65) damps the translation only: ODIN's rotation is overdamped (CG 5 cm below
-  # CB, 130 N m s/rad) and the arm's coupling to yaw is tiny (sigma_min of M12 ~ 2e-4), while
-  # translation has no restoring force at all (DESIGN.md 6b).
+  # CB, 130 N m s/rad) and the arm's coupling to yaw is tiny, while translation has no restoring
+  # force at all (DESIGN.md 6b).
   damp_dofs: [u, v, w]
-  K_d: [1, 1, 1, 1, 1, 1]         # 1/s, Eq. 65 (the arm-swing sweep in the README shows the trade)
+  K_d: [1, 1, 1, 1, 1, 1]         # 1/s, Eq. 65 (docs/closed-loop.md's arm-swing sweep shows the trade)
   u_slow_limit: 20.0              # rad/s^2
+  # Eq. 57 as a gate: u_slow is on only while its authority over the vehicle's acceleration
+  # (smallest singular value of (M11^-1 M12)[u v w], m/rad) is above u_slow_gate_on, off again
+  # below u_slow_gate_off. ODIN + Bravo: 0.003 m/rad, so u_slow stays off and two_time_scale
+  # costs no tool accuracy (docs/damping.md: the map of when active damping pays).
+  u_slow_gate_on: 0.05            # m/rad
+  u_slow_gate_off: 0.04           # m/rad
+  K_I: [200, 200, 200, 200, 200, 200]   # 1/s^3: integral added to Eq. 62 (PID); 0 = the paper's PD law
 
 # ------------------------------------------------------------------------------------- loop
 loop:

@@ -92,9 +92,11 @@ def run(
     metrics_every: int = 5,
     plant_rate_hz: float = 1000.0,
     settings_changes: dict[str, Any] | None = None,
+    command_path: Callable[[float, Command], Command] | None = None,
 ) -> tuple[dict[str, Any], Trace]:
     """Run ``scenario`` with ``controller`` (default: the config's) and return the summary
-    (the `uvmsd sim --json` object) and the trace."""
+    (the `uvmsd sim --json` object) and the trace. ``command_path(t, command)``, when given,
+    stands between the controller and the plant (a model of a link, e.g. MANUAL_CONTROL)."""
     model = build_model(scenario_plant(cfg, scenario))
     settings = scenario_settings(cfg, scenario, controller)
     if settings_changes:
@@ -125,7 +127,10 @@ def run(
             meas = backend.read(t, dt)
             path.sample(t, ref)
             out = step(t, meas, ref, slow=i % slow_every == 0)
-            backend.write(t, dt, Command(out.tau_m, out.tau_v))
+            command = Command(out.tau_m, out.tau_v)
+            if command_path is not None:
+                command = command_path(t, command)
+            backend.write(t, dt, command)
             max_tau = max(max_tau, float(np.max(np.abs(out.tau_m))))
             if i % metrics_every == 0:
                 _sample(trace, backend, t + dt, path, eta0, out.tau_m)

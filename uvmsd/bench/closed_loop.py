@@ -55,7 +55,8 @@ def run(cfg: Any, results: Path, duration: float | None = None, progress: bool =
         _note(f"arm-swing / two_time_scale / K_d {K_d}", progress)
         summary, _ = run_scenario(
             cfg, swing, "two_time_scale", duration,
-            settings_changes={"K_d": (K_d,) * 6, "u_slow_limit": SWEEP_U_SLOW_LIMIT},
+            settings_changes={"K_d": (K_d,) * 6, "u_slow_limit": SWEEP_U_SLOW_LIMIT,
+                              "u_slow_gate_on": 0.0, "u_slow_gate_off": 0.0},
         )
         summary["K_d"] = K_d
         out["sweep"].append(summary)
@@ -97,7 +98,8 @@ def markdown(result: dict) -> str:
     lines += [
         "",
         "Active damping gain sweep (`arm-swing`, `two_time_scale`, `K_d` of Eq. 65 on the "
-        "configured `damp_dofs`, `u_slow_limit` 50 rad/s^2; `K_d = 0` keeps the rest of Eq. 64):",
+        "configured `damp_dofs`, authority gate forced open, `u_slow_limit` 50 rad/s^2; "
+        "`K_d = 0` keeps the rest of Eq. 64):",
         "",
         "| K_d (1/s) | vehicle speed RMS (mm/s) | vehicle drift RMS (mm) | tool RMS (mm) | "
         "u_slow sat. |",

@@ -301,7 +301,7 @@ class Daemon:
                 "flags": int(tick.flags), "degraded": bool(tick.flags & Flag.DEGRADED),
                 "faults": tick.faults, "fault_reason": tick.fault_reason,
                 "ee_error_m": tick.ee_error, "vehicle_drift_m": tick.drift,
-                "ticks": tick.ticks}
+                "u_slow_active": tick.step.law.u_slow_active, "ticks": tick.ticks}
 
     def timing_dict(self, ex: Executive) -> dict[str, Any]:
         """Window timing for the telemetry link (not real-time)."""
