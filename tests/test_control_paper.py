@@ -243,7 +243,8 @@ def test_reaction_feedforward_sends_the_arms_reaction(model):
     rng = np.random.default_rng(6)
     est = _state(model, rng, nu_scale=0.05)
     data, qpin, mu = _evaluate(model, est)
-    c = make_controller("no_damping", model, ControlSettings(reaction_feedforward=True))
+    c = make_controller("no_damping", model,
+                        ControlSettings(reaction_feedforward=True, reaction_delay=0.0))
     out = _run(c, est, data)
     h1p = h1_to_cancel(model, data, est.nu, False, False)
     np.testing.assert_allclose(out.tau_v, data.M12 @ out.u + h1p, atol=1e-9)

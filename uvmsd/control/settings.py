@@ -97,8 +97,11 @@ class ControlSettings:
     """Bound of the integral term per task row (m/s^2, rad/s^2): anti-windup."""
 
     K_d: tuple[float, ...] = (1.0,) * 6
-    """Eq. 65 vehicle damping gain, 1/s, per ``eta`` row: ``eta_ddot_ref = -K_d eta_dot``.
-    The minus sign is the one that damps (the paper prints ``+K_d eta_dot``)."""
+    """Eq. 65 vehicle damping gain, 1/s, per ``eta`` row: the closed vehicle loop is
+    ``eta_ddot = -K_d eta_dot`` on the damped DOF. The paper prints ``(eta_ddot)_ref = +K_d
+    eta_dot`` and that damps too: its Eq. 64 enters Eq. 55 with ``-M12 u``; the code writes the
+    same law as ``eta_ddot_ref = -K_d eta_dot``, ``u = -M12# (...)`` (see
+    ``laws.vehicle_damping_reference``)."""
 
     K_v: tuple[float, ...] = (0.0,) * 6
     """Eq. 48 vehicle P gain on ``eta - eta_d``: N/m (x y z) and N m/rad (roll pitch yaw).
@@ -126,6 +129,12 @@ class ControlSettings:
     """How far ahead (s) the reaction wrench is sent: ``w + reaction_lead w_dot`` (``w_dot``
     low-passed over ``reaction_filter``), so that the planned motion's reaction reaches the
     vehicle through the wrench path's lag (``wrench_lag``) on time."""
+
+    reaction_delay: float = 0.5
+    """The feed-forward starts this long (s) after the first vehicle estimate that rests on a
+    message: the arm's start-up transient (the fast loop settling while the estimator
+    converges) is left to the passive vehicle, whose momentum it returns; fed forward only in
+    part it would leave the vehicle drifting."""
 
     reaction_filter: float = 0.05
     """Time constant (s) of the low-pass on the reaction wrench's rate ``w_dot``."""
@@ -237,7 +246,8 @@ class ControlSettings:
         for name in ("u_slow_limit", "singular_threshold", "coupling_threshold",
                      "friction_velocity", "joint_limit_time", "reaction_filter"):
             _check(name, getattr(self, name), strict=True)
-        for name in ("u_slow_gate_on", "u_slow_gate_off", "reaction_lead", "wrench_lag",
+        for name in ("u_slow_gate_on", "u_slow_gate_off", "reaction_lead", "reaction_delay",
+                     "wrench_lag",
                      "integral_limit", "friction_coulomb", "friction_viscous",
                      "friction_lookahead", "posture_K", "posture_D", "damping",
                      "joint_position_margin", "max_prediction"):

@@ -22,8 +22,9 @@ vehicle P controller (Eq. 53), so that ``q_ddot = u`` and the vehicle obeys
 
 With ``reaction_feedforward`` the arm's reaction ``M12 u + h1'`` (Eq. 46, vehicle rows) is
 added to ``tau_v`` at the fast rate, ``reaction_lead`` seconds ahead, and the fast law models
-the wrench that has arrived through the path's lag (``wrench_lag``); it waits for a vehicle
-estimate that rests on a message (``vehicle_age <= max_prediction``).
+the wrench that has arrived through the path's lag (``wrench_lag``); it starts
+``reaction_delay`` after the first vehicle estimate that rests on a message (``vehicle_age <=
+max_prediction``) and pauses while the estimate is stale.
 """
 
 from __future__ import annotations
@@ -89,6 +90,7 @@ class TwoTimeScaleController(Controller):
         self._static_0 = np.full(6, np.nan)  # sigma_m at rest at the first fresh slow tick
         self._eta_0 = np.zeros(6)  # the vehicle pose then
         self._vehicle_fresh = False  # the vehicle estimate rests on a message (slow tick)
+        self._fresh_since = math.nan  # s: the first slow tick with a fresh estimate
         self._tau_v_arrived = np.zeros(6)  # the wrench path's output, as modelled
 
     def _reset(self, estimate: StateEstimate, reference: ToolReference) -> None:
@@ -105,6 +107,7 @@ class TwoTimeScaleController(Controller):
         self._h1_part[:] = 0.0
         self._static_0[:] = np.nan
         self._vehicle_fresh = False
+        self._fresh_since = math.nan
         self._tau_v_arrived[:] = 0.0 if self.tau_v is None else self.tau_v
 
     def _slow(self, t: float, estimate: StateEstimate, data: ModelData) -> None:
@@ -115,6 +118,8 @@ class TwoTimeScaleController(Controller):
         self._inverse.update(J_task)
         self._M11_inv_tau_v = None if self.tau_v is None else np.linalg.solve(data.M11, self.tau_v)
         self._vehicle_fresh = estimate.vehicle_age <= s.max_prediction
+        if self._vehicle_fresh and math.isnan(self._fresh_since):
+            self._fresh_since = t
         if s.reaction_feedforward and self._vehicle_fresh:
             self._h1_part[:] = h1_to_cancel(self.model, data, estimate.nu, False, False)
             self._h1_part += self._static_change(estimate, data)
@@ -187,7 +192,8 @@ class TwoTimeScaleController(Controller):
         out = self._finish(u_fast, u_slow, estimate, data.M_star, b)
         if out.u is not None:
             self._u_prev[:] = out.u
-            if s.reaction_feedforward and out.tau_v is not None and self._vehicle_fresh:
+            if (s.reaction_feedforward and out.tau_v is not None and self._vehicle_fresh
+                    and t - self._fresh_since >= s.reaction_delay):
                 a_d = np.concatenate((reference.a, reference.alpha))
                 plan = J_pinv @ (a_d[:k] - bias[:k] - J_task @ u_null) + u_null
                 out.tau_v += self._reaction_ahead(data, reference, out.u, plan)
