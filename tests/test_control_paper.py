@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.test_control import _evaluate
 from uvmsd.config import load_config
 from uvmsd.control import StateEstimate, ToolReference, make_controller
 from uvmsd.control.laws import (
@@ -22,7 +23,7 @@ from uvmsd.control.laws import (
     vehicle_error,
 )
 from uvmsd.control.settings import ControlSettings as Settings
-from uvmsd.model import ModelData, build_model, configuration, evaluate, forward_dynamics
+from uvmsd.model import ModelData, build_model, forward_dynamics
 from uvmsd.model.kinematics import J_v, J_v_dot, J_v_inv
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,14 +45,6 @@ def _state(model, rng, nu_scale=0.1):
     eta = np.concatenate([rng.normal(0, 1, 3), rng.uniform(-0.3, 0.3, 3)])
     q = Q_NOMINAL + rng.normal(0, 0.1, model.n)
     return StateEstimate(eta, rng.normal(0, nu_scale, 6), q, rng.normal(0, 0.3, model.n))
-
-
-def _evaluate(model, est):
-    data = ModelData(model)
-    qpin = configuration(est.eta, est.q)
-    mu = np.concatenate([est.nu, est.qdot])
-    evaluate(model, data, qpin, mu)
-    return data, qpin, mu
 
 
 def _nu_dot(model, data, qpin, mu, u, tau_v=None):
@@ -220,7 +213,6 @@ def test_printed_eqs_55_64_65_damp(model):
 def test_eq66_gain_relation(model):
     """``K_p`` gives Eq. 48 the paper's gain ``J_v^-1 K_v = M11 J_v^-1 K_p``: with ``u = 0`` and
     ``h1`` aside, the vehicle's acceleration is ``eta_ddot = -K_p e`` (Eq. 66's spring)."""
-    rng = np.random.default_rng(5)
     K_p = np.array([1.0, 2.0, 0.5, 0.3, 0.2, 0.1])
     s = ControlSettings(K_p=tuple(K_p), eta_d_source="setpoint", eta_d=(0.1, -0.2, 0.3, 0, 0, 0.1))
     c = make_controller("two_time_scale", model, s)
