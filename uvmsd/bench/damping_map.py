@@ -54,11 +54,13 @@ def arm_ratio(plant: Any) -> float:
 
 
 def scaled_plant(plant: Any, s: float) -> Any:
-    """ODIN's vehicle scaled by ``s``: mass, inertia, volume (it stays neutrally buoyant),
-    added mass and drag; geometry, thrusters and arm unchanged."""
+    """ODIN's vehicle scaled by ``s``: mass, inertia, added mass and drag; the displaced
+    volume loses as much as the mass (so the vehicle still carries the arm's weight in water
+    and the system stays neutral); geometry, thrusters and arm unchanged."""
     v = plant.vehicle
+    volume = v.volume - (1.0 - s) * v.mass / plant.environment.water_density
     vehicle = dataclasses.replace(
-        v, mass=v.mass * s, inertia=v.inertia * s, volume=v.volume * s,
+        v, mass=v.mass * s, inertia=v.inertia * s, volume=volume,
         added_mass=v.added_mass * s, linear_damping=v.linear_damping * s,
         quadratic_damping=v.quadratic_damping * s,
     )
