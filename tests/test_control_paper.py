@@ -248,3 +248,36 @@ def test_reaction_feedforward_sends_the_arms_reaction(model):
     stale = StateEstimate(est.eta, est.nu, est.q, est.qdot, vehicle_age=float("inf"))
     out_stale = _run(c, stale, data)
     assert not out_stale.tau_v.any()  # no vehicle message yet: nothing is fed forward
+
+
+# ------------------------------------------------------------------------ the damping map's plants
+
+
+def test_damping_map_plants_and_manual_control_path():
+    """The synthetic plants have the asked arm ratio and stay neutral in water; the modelled
+    MANUAL_CONTROL path samples at its rate and delivers after its lag."""
+    from uvmsd.backend import Command
+    from uvmsd.bench.damping_map import ManualControlPath, arm_ratio, plant_for_ratio
+
+    plant = load_config(ROOT / "config" / "odin.yaml").plant
+    rho = plant.environment.water_density
+
+    def net_weight(p):
+        bodies = [p.vehicle, *p.manipulator.links]
+        return sum(b.mass - rho * b.volume for b in bodies)
+
+    for ratio in (0.1, 0.6):
+        scaled = plant_for_ratio(plant, ratio)
+        assert arm_ratio(scaled) == pytest.approx(ratio)
+        assert net_weight(scaled) == pytest.approx(net_weight(plant), abs=1e-9)
+    path = ManualControlPath(rate_hz=25.0, lag=0.05)
+    sent = []
+    for i in range(100):  # 500 Hz ticks; the wrench is the tick's time
+        t = i * 0.002
+        sent.append(path(t, Command(np.zeros(6), np.full(6, t))).tau_v[0])
+    sent = np.array(sent)
+    assert not sent[:25].any()  # nothing arrives before the lag
+    # what arrives at t is the sample taken at the last 40 ms boundary at or before t - 50 ms
+    t = np.arange(100) * 0.002
+    expected = np.where(t >= 0.05 - 1e-9, np.floor((t - 0.05 + 1e-9) / 0.04) * 0.04, 0.0)
+    np.testing.assert_allclose(sent, expected, atol=1e-9)
