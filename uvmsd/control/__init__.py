@@ -3,7 +3,8 @@
 ``make_controller(name, model, settings)`` builds one of:
 
 - ``two_time_scale``: partial feedback linearization (Eqs. 52-56), ``u = u_slow + u_fast``
-  (Eq. 59) with the tool task (Eqs. 61-62) and active vehicle damping (Eqs. 64-65);
+  (Eq. 59) with the tool task (Eqs. 61-62) and active vehicle damping (Eqs. 64-65), gated by
+  Eq. 57's margin on the matrix that carries ``u_slow`` to the vehicle;
 - ``no_damping``: the same with ``u_slow = 0``;
 - ``fixed_base``: operational-space computed torque of the arm alone, vehicle ignored.
 

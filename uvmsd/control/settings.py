@@ -155,7 +155,7 @@ class ControlSettings:
     times the task null-space projector for a 3-D task; angular rows times the tool's lever,
     see ``laws.slow_authority``) reaches this, in (m/s^2)/(rad/s^2) = m/rad. The default
     follows the damping map (docs/damping.md): below it active damping buys less vehicle
-    speed than it costs tool error; ODIN + Bravo sits at 0.003-0.009, so ``u_slow`` stays
+    speed than it costs tool error; ODIN + Bravo sits at 0.002-0.003, so ``u_slow`` stays
     off there. 0 = always on (the paper's law)."""
 
     u_slow_gate_off: float = 0.04
