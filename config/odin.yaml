@@ -203,6 +203,26 @@ control:
 loop:
   fast_rate_hz: 500.0             # Hz, manipulator task, 1..1000      (default 500)
   slow_rate_hz: 50.0              # Hz, vehicle task; fast/slow must be an integer (default 50)
+  motion:                         # every commanded motion (ruckig; uvmsd/config/loop.py)
+    max_speed: 0.1                # m/s, tool moves: norm of the tool velocity (default 0.1)
+    max_acceleration: 0.25        # m/s^2 (default 0.25)
+    max_jerk: 1.0                 # m/s^3 (default 1.0)
+    max_angular_speed: 0.5        # rad/s (default 0.5)
+    joint_speed: 0.25             # joint moves: share of each joint's max_velocity (default 0.25)
+    joint_acceleration: 1.0       # rad/s^2 per joint (default 1.0)
+    joint_jerk: 5.0               # rad/s^3 per joint (default 5.0)
+    abort_error: 0.1              # m: a tool move this far off stops into the joint hold (default 0.1)
+    abort_joint_error: 0.3        # rad: the same for a joint move (default 0.3)
+  joint_hold: {stiffness: 25.0, damping: 10.0}   # 1/s^2, 1/s: PD through the linearized arm
+
+# -------------------------------------------------------------------------------- postures
+# Named arm postures (rad, one per link, inside each joint's limits by at least
+# control.joint_position_margin): `home` is where missions and scenarios start (the daemon
+# homes the arm there in joint space first when it is elsewhere), `stow` folds the tool under
+# the sphere; commands `home`, `stow`, {"mode": "posture", "name": ...}; `uvmsd run --posture`.
+postures:
+  home: [1.17, 1.27, -1.37, 1.45, 1.51, 0.84]    # tool ahead, right and below the sphere
+  stow: [1.17, 2.2, -1.2, 1.45, 1.0, 0.84]       # tool under the sphere, elbow folded
 
 # -------------------------------------------------------------------------------- telemetry
 telemetry:

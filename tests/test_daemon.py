@@ -426,8 +426,9 @@ def test_stop_after_duration_and_when_a_scenario_plan_ends(cfg, model):
     assert rig.tick.stop_reason == "duration"
     assert abs(rig.t - T0 - 0.2) < 3 * rig.dt
     from uvmsd.daemon.mission import move_to
+    from uvmsd.trajectory import at_rest
 
-    plan = lambda t0, p0, R0: move_to(t0, p0, R0, p0 + 0.01, R0, cfg.loop.motion)  # noqa: E731
+    plan = lambda t0, p0, R0: move_to(t0, at_rest(p0, R0), p0 + 0.01, R0, cfg.loop.motion)  # noqa: E731,E501
     rig = Rig(cfg, model, plan=plan, exit_when_done=True)
     rig.run(until=lambda k: k.finished)
     assert rig.tick.stop_reason == "trajectory done"

@@ -15,7 +15,7 @@ import numpy as np
 
 from .config.engine import Issue, Section, array, load_named, param, section, shipped_names
 from .control.linalg import so3_exp
-from .trajectory import Hold, Move, Periodic, Trajectory
+from .trajectory import Hold, Periodic, ToolLimits, ToolMove, Trajectory, at_rest
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "config" / "scenarios"
 _PLANES = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}
@@ -41,7 +41,7 @@ class Reference(Section):
     start: float = param(1.0, ge=0, unit="s", doc="when the motion starts")
     offset: np.ndarray = array(3, default=0.0, unit="m", doc="move: target - initial tool point")
     rotation: np.ndarray = array(3, default=0.0, unit="rad", doc="move: rotation vector")
-    duration: float = param(2.0, gt=0, unit="s", doc="move: minimum-jerk duration")
+    duration: float = param(2.0, gt=0, unit="s", doc="move: duration (jerk-limited, ruckig)")
     radius: float = param(0.1, gt=0, unit="m", doc="circle radius")
     plane: Literal["xy", "xz", "yz"] = param("xy", doc="circle plane (inertial axes)")
     amplitude: np.ndarray = array(3, default=0.0, unit="m", doc="swing amplitude per axis")
@@ -79,6 +79,10 @@ class Scenario(Section):
     vehicle_damping: np.ndarray | None = param(
         None, shape=(6,), ge=0, doc="K_vd added to Eq. 48 (station keeping); default: config's"
     )
+    posture: str = param(
+        "", doc="start posture (a name of the config's postures:); the daemon homes the arm "
+        "there in joint space first when it is elsewhere ('' = start where the tool is)"
+    )
     initial: Initial = param(factory=Initial)
     reference: Reference = param(factory=Reference)
     disturbance: Disturbance = param(factory=Disturbance)
@@ -105,7 +109,9 @@ def trajectory(ref: Reference, p0: np.ndarray, R0: np.ndarray) -> Trajectory:
         return Hold(p0.copy(), R0.copy())
     if ref.kind == "move":
         R1 = so3_exp(np.asarray(ref.rotation)) @ R0
-        return Move(p0.copy(), R0.copy(), p0 + ref.offset, R1, ref.start, ref.duration)
+        limits = ToolLimits.lasting(float(np.linalg.norm(ref.offset)),
+                                    float(np.linalg.norm(ref.rotation)), ref.duration)
+        return ToolMove(ref.start, at_rest(p0, R0), p0 + ref.offset, R1, limits, ref.duration)
     axes = np.eye(3)
     i, j = _PLANES[ref.plane]
     return Periodic(

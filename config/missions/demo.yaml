@@ -1,7 +1,8 @@
 # demo: what `make run` shows on the simulated ODIN in real time. The tool traces a 10 cm square
-# in the vertical north-down plane ahead of the vehicle (minimum-jerk moves within loop.motion),
+# in the vertical north-down plane ahead of the vehicle (jerk-limited moves within loop.motion),
 # pausing at each corner, then returns and holds; the passive vehicle recoils as the arm moves.
 purpose: a 10 cm square in the vertical plane with pauses, repeated until stopped
+posture: home                          # start posture (config postures:); homed there first when away
 initial:
   q: [1.17, 1.27, -1.37, 1.45, 1.51, 0.84]   # rad: simulated plant only (mid-workspace)
 repeat: 0                                  # until stopped

@@ -1,5 +1,6 @@
 # inspect: reach out 20 cm, tilt the tool 0.3 rad about east to look down, hold, come back, once.
 purpose: reach out, tilt the tool to look down, hold, return; once
+posture: home                          # start posture (config postures:); homed there first when away
 initial:
   q: [1.17, 1.27, -1.37, 1.45, 1.51, 0.84]   # rad: simulated plant only (mid-workspace)
 repeat: 1

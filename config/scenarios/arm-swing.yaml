@@ -5,6 +5,7 @@
 purpose: large fast arm swing pushing the passive vehicle; the active damping trade
 duration: 14.0
 seed: 3
+posture: home                          # start posture (config postures:); homed there first when away
 initial:
   q: [1.17, 1.27, -1.37, 1.45, 1.51, 0.84]   # rad: tool ahead, right and below the sphere, mid-workspace
 reference:

@@ -5,6 +5,7 @@
 purpose: tool circle, 0.1 m radius at 0.2 Hz, passive vehicle; tracking on a floating base
 duration: 16.0
 seed: 2
+posture: home                          # start posture (config postures:); homed there first when away
 initial:
   q: [1.17, 1.27, -1.37, 1.45, 1.51, 0.84]   # rad: tool ahead, right and below the sphere, mid-workspace
 reference:

@@ -9,6 +9,7 @@ vehicle_gain: [300, 300, 300, 60, 60, 60]   # K_v, N/m and N m/rad
 # Eq. 48 is P only: against the thrusters' 0.2 s lag and 10 Hz position fixes it oscillates
 # with a growing amplitude; a damping term on eta_dot (K_vd, N s/m, N m s/rad) settles it
 vehicle_damping: [300, 300, 300, 30, 30, 30]
+posture: home                          # start posture (config postures:); homed there first when away
 initial:
   q: [1.17, 1.27, -1.37, 1.45, 1.51, 0.84]   # rad: tool ahead, right and below the sphere, mid-workspace
 reference:

@@ -4,6 +4,7 @@
 purpose: tool step to a point 0.3 m away on a passive vehicle; convergence and settling
 duration: 8.0
 seed: 1
+posture: home                          # start posture (config postures:); homed there first when away
 initial:
   q: [1.17, 1.27, -1.37, 1.45, 1.51, 0.84]   # rad: tool ahead, right and below the sphere, mid-workspace
 reference:

@@ -6,6 +6,7 @@
 purpose: hold the tool still in the inertial frame while waves move the passive vehicle
 duration: 20.0
 seed: 4
+posture: home                          # start posture (config postures:); homed there first when away
 initial:
   q: [1.17, 1.27, -1.37, 1.45, 1.51, 0.84]   # rad: tool ahead, right and below the sphere, mid-workspace
 reference:

@@ -23,6 +23,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mission", metavar="NAME",
                         help="track a scripted sequence of config/missions (overrides "
                         "loop.mission)")
+    parser.add_argument("--posture", metavar="NAME",
+                        help="move the arm to this posture of the config's postures: at start "
+                        "(joint space); with a mission or scenario, where it starts")
     parser.add_argument("--record", metavar="DIR", help="record MCAP into DIR (overrides "
                         "telemetry.mcap.dir)")
     parser.add_argument("--no-telemetry", action="store_true", help="no telemetry, no recording")
@@ -55,6 +58,7 @@ def main(args: argparse.Namespace) -> int:
     options = RunOptions(
         duration=args.duration, scenario=args.scenario, mission=args.mission,
         record_dir=args.record, telemetry=False if args.no_telemetry else None,
+        posture=args.posture,
         status=status if tty else None, log=status.log,
     )
     daemon = Daemon(cfg, options)

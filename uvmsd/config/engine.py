@@ -281,6 +281,8 @@ def _parse(tp: Any, meta: Any, node: Node, path: str, ctx: _Ctx, line: int) -> A
         return _parse(inner, meta, node, path, ctx, line)
     if origin is tuple:
         return _list(get_args(tp)[0], meta, node, path, ctx)
+    if origin is dict:
+        return _mapping(get_args(tp)[1], meta, node, path, ctx)
     if tp is np.ndarray:
         return _array(meta, node, path, ctx)
     if tp in (float, int):
@@ -304,6 +306,25 @@ def _list(elem: Any, meta: Any, node: Node, path: str, ctx: _Ctx) -> Any:
         for i, item in enumerate(node.value)
     ]
     return _BAD if any(v is _BAD for v in items) else tuple(items)
+
+
+def _mapping(elem: Any, meta: Any, node: Node, path: str, ctx: _Ctx) -> Any:
+    """``dict[str, X]``: a mapping of names (plain scalars, each once) to values of ``X``."""
+    if not isinstance(node, MappingNode):
+        return ctx.expected(_line(node), path, "a mapping of names", _describe(node))
+    out: dict[str, Any] = {}
+    ok = True
+    for key_node, value_node in node.value:
+        if _scalar_tag(key_node) != "str" or key_node.value in out:
+            ctx.expected(_line(key_node), path, "a mapping of names, each once",
+                         _describe(key_node))
+            ok = False
+            continue
+        value = _value(elem, {}, value_node, _join(path, key_node.value), ctx,
+                       _line(key_node))
+        ok = ok and value is not _BAD
+        out[key_node.value] = value
+    return out if ok else _BAD
 
 
 def _array(meta: Any, node: Node, path: str, ctx: _Ctx) -> Any:
@@ -396,6 +417,8 @@ def _generated_form(tp: Any, meta: Any) -> str:
     if origin in (Union, types.UnionType):
         inner = [a for a in get_args(tp) if a is not type(None)][0]
         return f"{_generated_form(inner, meta)} or null"
+    if origin is dict:
+        return "a mapping of names"
     if origin is tuple:
         n = meta.get("min_items", 0)
         return f"a list of at least {n} item{'s' * (n != 1)}" if n else "a list"

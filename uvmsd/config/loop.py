@@ -69,11 +69,52 @@ class StopConfig(Section):
 
 @section
 class MotionLimits(Section):
-    """Limits of the minimum-jerk moves to a target tool pose (`Move.limited`)."""
+    """Limits of every commanded motion (ruckig, :mod:`uvmsd.trajectory`): tool moves (a
+    ``target`` command, a mission's legs) bound the norms of the tool's linear and angular
+    velocity, acceleration and jerk; joint-space moves (homing, ``home``, ``stow``, a posture)
+    bound each joint. A move whose tracking error passes its abort bound stops into the joint
+    hold."""
 
     max_speed: float = param(0.1, gt=0, unit="m/s", doc="peak tool speed")
     max_acceleration: float = param(0.25, gt=0, unit="m/s^2", doc="peak tool acceleration")
+    max_jerk: float = param(1.0, gt=0, unit="m/s^3", doc="peak tool jerk")
     max_angular_speed: float = param(0.5, gt=0, unit="rad/s", doc="peak tool angular speed")
+    max_angular_acceleration: float = param(
+        1.0, gt=0, unit="rad/s^2", doc="peak tool angular acceleration"
+    )
+    max_angular_jerk: float = param(4.0, gt=0, unit="rad/s^3", doc="peak tool angular jerk")
+    joint_speed: float = param(
+        0.25, gt=0, le=1, doc="joint moves: peak speed as a share of each joint's max_velocity"
+    )
+    joint_acceleration: float = param(1.0, gt=0, unit="rad/s^2", doc="joint moves, per joint")
+    joint_jerk: float = param(5.0, gt=0, unit="rad/s^3", doc="joint moves, per joint")
+    abort_error: float = param(
+        0.1, gt=0, unit="m", doc="a tool move (target, mission, scenario) whose tool error "
+        "passes this stops into the joint hold"
+    )
+    abort_joint_error: float = param(
+        0.3, gt=0, unit="rad", doc="a joint move whose joint error passes this stops into the "
+        "joint hold"
+    )
+    posture_tolerance: float = param(
+        0.05, gt=0, unit="rad", doc="a plan starts without homing when every joint is this "
+        "close to its start posture"
+    )
+
+
+@section
+class JointHoldConfig(Section):
+    """The joint-space hold and joint moves (:mod:`uvmsd.control.joint_hold`): PD on the joints
+    through the partially linearized arm (Eq. 53), gravity and buoyancy compensated, the
+    vehicle's reaction fed forward. Used where a tool hold is unsafe (near a joint limit or a
+    singularity, after a fault reset, after an aborted move) and for joint moves."""
+
+    stiffness: float = param(25.0, gt=0, unit="1/s^2", doc="K_q of q_ddot = K_q e + D_q e_dot")
+    damping: float = param(10.0, gt=0, unit="1/s", doc="D_q")
+    min_sigma: float = param(
+        0.02, ge=0, doc="the arm is clear of a singularity when the smallest singular value of "
+        "the tool Jacobian's arm columns is above this (m or rad per rad)"
+    )
 
 
 @section
@@ -91,6 +132,7 @@ class LoopConfig(Section):
     safe_damping: float = param(2.0, ge=0, unit="N m s/rad", doc="K of the damping safe action")
     stop: StopConfig = param(factory=StopConfig)
     motion: MotionLimits = param(factory=MotionLimits)
+    joint_hold: JointHoldConfig = param(factory=JointHoldConfig)
     mission: str = param(
         "", doc="a mission of config/missions (name or file) to track after start-up ('' = hold)"
     )

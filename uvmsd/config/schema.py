@@ -16,6 +16,7 @@ import numpy as np
 
 from uvmsd.config.engine import Issue, Section, array, param, section
 from uvmsd.config.loop import LoopConfig
+from uvmsd.config.postures import posture_issues
 from uvmsd.config.telemetry import TelemetryConfig
 from uvmsd.control.settings import ControlSettings
 
@@ -349,6 +350,9 @@ class Config(Section):
     manipulator: Manipulator = param()
     control: ControlSettings = param(factory=ControlSettings)
     loop: LoopConfig = param(factory=LoopConfig)
+    postures: dict[str, tuple[float, ...]] = param(
+        factory=dict, doc="named arm postures, rad (uvmsd.config.postures)"
+    )
     backend: BackendConfig = param(factory=BackendConfig)
     telemetry: TelemetryConfig = param(factory=TelemetryConfig)
     source: str = param("", yaml=False, doc="path of the file this was read from")
@@ -366,3 +370,4 @@ class Config(Section):
                 f"{n_links} joints (one per manipulator link) for backend.kind hardware",
                 f"{n_can}",
             )
+        yield from posture_issues(self)

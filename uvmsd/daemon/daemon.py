@@ -22,9 +22,11 @@ from typing import Any
 import numpy as np
 
 from ..backend import Backend
+from ..config.postures import postures
 from ..errors import UvmsError
 from ..model import build_model
 from ..telemetry.encode import json_finite
+from ..trajectory import ToolLimits
 from . import rt
 from .executive import Executive
 from .link import open_link
@@ -41,7 +43,9 @@ class RunOptions:
     """What `uvmsd run` adds to the config. ``duration`` (s) stops the daemon (default: run
     until a signal; with a scenario, its duration); ``scenario``/``mission`` name a reference
     (``mission`` overrides ``loop.mission``); ``record_dir`` overrides the MCAP directory;
-    ``telemetry`` overrides ``telemetry.enabled``. ``status`` receives the live status line,
+    ``telemetry`` overrides ``telemetry.enabled``; ``posture`` names a posture of the config to
+    move the arm to at start (with a plan: the plan's start posture). ``status`` receives the
+    live status line,
     ``log`` the event lines. ``signals`` installs the SIGTERM/SIGINT handlers (main thread
     only); ``environ`` replaces ``os.environ`` for sd_notify (tests)."""
 
@@ -50,6 +54,7 @@ class RunOptions:
     mission: str | None = None
     record_dir: str | None = None
     telemetry: bool | None = None
+    posture: str | None = None
     status: Sink | None = None
     log: Sink | None = None
     signals: bool = True
@@ -101,9 +106,13 @@ def _plan(cfg: Any, scenario: Any, mission: Mission | None) -> Plan | None:
 
         return scenario_plan
     if mission is not None:
-        motion = cfg.loop.motion
-        return lambda t0, p0, R0: mission_trajectory(mission, t0, p0, R0, motion)
+        limits = ToolLimits.of(cfg.loop.motion)
+        return lambda t0, p0, R0: mission_trajectory(mission, t0, p0, R0, limits)
     return None
+
+
+class _NoPosture:
+    posture = ""
 
 
 @dataclass(frozen=True)
@@ -139,9 +148,15 @@ class Daemon:
         self.model = build_model(plant)
         duration = opts.duration
         exit_when_done = scenario is not None and duration is None
+        known = postures(cfg)
+        start = opts.posture or (scenario or mission or _NoPosture).posture
+        if start and start not in known:
+            raise UvmsError(f"posture {start!r}: not in the config's postures "
+                            f"({', '.join(sorted(known))})")
         self.backend = make_backend(cfg, self.model, scenario, mission)
         self.tick = DaemonTick(self.model, settings, cfg.loop, _plan(cfg, scenario, mission),
-                               exit_when_done=exit_when_done, stop_after=duration)
+                               exit_when_done=exit_when_done, stop_after=duration,
+                               postures=known, start_posture=start)
         self.scenario, self.mission = scenario, mission
         self.notifier = Notifier(opts.environ)
         self.link: Any = None
@@ -288,7 +303,7 @@ class Daemon:
         tick, s = self.tick, ex.stats.window_stats()
         flags = " DEGRADED" if tick.flags & Flag.DEGRADED else ""
         return (
-            f"{tick.mode.name:<11} tool {1e3 * tick.ee_error:6.1f} mm  drift "
+            f"{tick.mode.name:<11} {tick.motion:<10} tool {1e3 * tick.ee_error:6.1f} mm  drift "
             f"{1e3 * tick.drift:6.1f} mm  wake p50/p99/max {s['wake_p50_us']:.1f}/"
             f"{s['wake_p99_us']:.1f}/{s['wake_max_us']:.0f} us  compute p99 "
             f"{s['compute_p99_us']:.0f} us  overruns {ex.stats.overruns}{flags}"
@@ -298,6 +313,7 @@ class Daemon:
         """Latest status for the telemetry link (not real-time)."""
         tick = self.tick
         return {"mode": tick.mode.name, "reason": tick.modes.reason,
+                "hold": tick.hold_kind, "motion": tick.motion, "hold_reason": tick.hold_reason,
                 "flags": int(tick.flags), "degraded": bool(tick.flags & Flag.DEGRADED),
                 "faults": tick.faults, "fault_reason": tick.fault_reason,
                 "ee_error_m": tick.ee_error, "vehicle_drift_m": tick.drift,
@@ -335,6 +351,11 @@ class Daemon:
             "degraded_ticks": tick.degraded_ticks,
             "safe_action_ticks": tick.safe_ticks,
             "saturated_ticks": tick.saturated_ticks,
+            "torque_saturated_ticks": tick.torque_saturated_ticks,
+            "refused_plans": tick.refused_plans,
+            "aborted_moves": tick.aborted_moves,
+            "joint_moves": tick.homings,
+            "motion": tick.motion,
             "refused_commands": tick.refused_commands,
             "vehicle_resets": tick.vehicle_resets,
             "stop_s": tick.stop_s,

@@ -3,6 +3,7 @@
 A mission is strict YAML (the config engine: unknown keys are errors with file:line)::
 
     purpose: what it shows
+    posture: home               # optional: the start posture (config postures:), homed first
     initial: {q: [...]}         # optional, simulated plant only: where the arm starts (rad)
     repeat: 1                   # times through the steps (0 = until stopped)
     steps:
@@ -11,8 +12,9 @@ A mission is strict YAML (the config engine: unknown keys are errors with file:l
 
 ``offset`` (m, NED) and ``rotation`` (rotation vector, rad, NED axes) are relative to the tool
 pose when the mission starts (absolute within the mission, not incremental). A move is a
-minimum-jerk :meth:`~uvmsd.trajectory.Move.limited` within ``loop.motion``, lasting at least
-``duration`` s. Trajectories here are pure functions of the backend time (s).
+jerk-limited :class:`~uvmsd.trajectory.ToolMove` (ruckig) from rest to rest within
+``loop.motion``, lasting at least ``duration`` s. Trajectories here are pure functions of the
+backend time (s).
 """
 
 from __future__ import annotations
@@ -27,11 +29,10 @@ from typing import Literal, Protocol
 import numpy as np
 
 from ..config.engine import Issue, Section, array, load_named, param, section, shipped_names
-from ..config.loop import MotionLimits
 from ..control.linalg import so3_exp
 from ..control.types import ToolReference
 from ..scenario import Initial
-from ..trajectory import Hold, Move
+from ..trajectory import Hold, ToolLimits, ToolMove, at_rest
 
 MISSION_DIR = Path(__file__).resolve().parents[2] / "config" / "missions"
 
@@ -63,6 +64,10 @@ class Mission(Section):
     """A scripted sequence of tool moves and holds."""
 
     purpose: str = param(doc="what the mission shows")
+    posture: str = param(
+        "", doc="start posture (a name of the config's postures:); the daemon homes the arm "
+        "there in joint space first when it is elsewhere ('' = start where the tool is)"
+    )
     initial: Initial | None = param(None, doc="simulated plant only: the initial state")
     repeat: int = param(1, ge=0, doc="times through the steps (0 = until stopped)")
     steps: tuple[Step, ...] = param(min_items=1)
@@ -114,8 +119,8 @@ class Sequence:
 
 
 def _pass(mission: Mission, p0: np.ndarray, R0: np.ndarray, p: np.ndarray, R: np.ndarray,
-          limits: MotionLimits) -> tuple[list[tuple[float, Trajectory]], float, np.ndarray,
-                                         np.ndarray]:
+          limits: ToolLimits) -> tuple[list[tuple[float, Trajectory]], float, np.ndarray,
+                                       np.ndarray]:
     """One pass through the steps from the pose ``(p, R)``; offsets relative to ``(p0, R0)``;
     times relative to the pass start."""
     segments: list[tuple[float, Trajectory]] = []
@@ -127,10 +132,7 @@ def _pass(mission: Mission, p0: np.ndarray, R0: np.ndarray, p: np.ndarray, R: np
             continue
         p1 = p0 + step.offset
         R1 = so3_exp(np.asarray(step.rotation)) @ R0
-        move = Move.limited(p, R, p1, R1, t, limits.max_speed, limits.max_acceleration,
-                            limits.max_angular_speed)
-        if move.duration < step.duration:
-            move = Move(move.p0, move.R0, move.p1, move.R1, t, step.duration)
+        move = ToolMove(t, at_rest(p, R), p1, R1, limits, step.duration)
         segments.append((t, move))
         t += move.duration
         p, R = p1.copy(), R1.copy()
@@ -150,10 +152,11 @@ class Shifted:
 
 
 def mission_trajectory(
-    mission: Mission, t0: float, p0: np.ndarray, R0: np.ndarray, limits: MotionLimits
+    mission: Mission, t0: float, p0: np.ndarray, R0: np.ndarray, limits: ToolLimits
 ) -> Sequence:
     """The mission as a trajectory starting at ``t0`` (s) from the tool pose ``(p0, R0)``
-    (NED); cheap enough to build on the control thread (two passes, whatever ``repeat``)."""
+    (NED); cheap enough to build on the control thread (two passes, whatever ``repeat``; a
+    few microseconds of ruckig per move)."""
     p0, R0 = np.array(p0, float), np.array(R0, float)
     first, first_s, p1, R1 = _pass(mission, p0, R0, p0, R0, limits)
     repeat, repeat_s, p2, R2 = _pass(mission, p0, R0, p1, R1, limits)
@@ -161,15 +164,12 @@ def mission_trajectory(
     return Sequence(t0, first, first_s, repeat, repeat_s, mission.repeat, final)
 
 
-def move_to(t0: float, p0: np.ndarray, R0: np.ndarray, p1: np.ndarray, R1: np.ndarray,
-            limits: MotionLimits, duration: float = 0.0) -> Sequence:
-    """A minimum-jerk move from ``(p0, R0)`` to ``(p1, R1)`` (NED) starting at ``t0`` within
-    ``limits``, lasting at least ``duration`` s, then holding the target."""
-    move = Move.limited(np.array(p0, float), np.array(R0, float), np.array(p1, float),
-                        np.array(R1, float), t0, limits.max_speed, limits.max_acceleration,
-                        limits.max_angular_speed)
-    if move.duration < duration:
-        move = Move(move.p0, move.R0, move.p1, move.R1, t0, duration)
-    shifted = Move(move.p0, move.R0, move.p1, move.R1, 0.0, move.duration)
-    return Sequence(t0, [(0.0, shifted)], move.duration, [], 0.0, 1,
+def move_to(t0: float, start: ToolReference, p1: np.ndarray, R1: np.ndarray,
+            limits: ToolLimits, duration: float = 0.0) -> Sequence:
+    """A jerk-limited move from the reference state ``start`` (pose, velocities and
+    accelerations at ``t0``, NED: a new target taken over from the present motion) to
+    ``(p1, R1)`` within ``limits``, lasting at least ``duration`` s, then holding the target.
+    Raises :class:`~uvmsd.trajectory.MotionError` when it cannot be computed."""
+    move = ToolMove(0.0, start, p1, R1, limits, duration)
+    return Sequence(t0, [(0.0, move)], move.duration, [], 0.0, 1,
                     (move.p1.copy(), move.R1.copy()))

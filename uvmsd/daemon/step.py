@@ -17,6 +17,7 @@ import numpy as np
 from ..backend import Measurements
 from ..control import make_controller
 from ..control.estimator import VehicleEstimator
+from ..control.joint_hold import JointHoldLaw, JointOutput
 from ..control.settings import ControlSettings
 from ..control.types import ControlOutput, StateEstimate, ToolReference
 from ..model import ModelData, UvmsModel, configuration, evaluate
@@ -104,6 +105,15 @@ class ControlStep:
             law.update_slow(t, est, self.data)
         out = law.update_fast(t, est, ref, self.data)
         self._q_ddot, self._tau_v = out.u, out.tau_v
+        return out
+
+    def joint_control(self, est: StateEstimate, law: JointHoldLaw, q_d: np.ndarray,
+                      qdot_d: np.ndarray, qddot_d: np.ndarray) -> JointOutput:
+        """The joint-space law at the evaluated ``self.data`` (real-time); the tool-space
+        controller restarts when it takes over again."""
+        out = law.update(est, self.data, q_d, qdot_d, qddot_d)
+        self._q_ddot, self._tau_v = out.u, None
+        self.started = False
         return out
 
     def __call__(self, t: float, meas: Measurements, ref: ToolReference, slow: bool,

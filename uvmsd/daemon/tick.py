@@ -7,8 +7,17 @@ to write. The executive (:mod:`uvmsd.daemon.executive`) calls it on the control 
 call it in lock-step with made-up measurements. Real-time: it never raises for bad inputs and
 never sends a torque beyond ``model.tau_max`` or a non-finite one.
 
-Other threads talk to it only through :meth:`command` (a bounded deque) and
+Other threads talk to it only through :meth:`command` (parses a shore command into a typed
+value and checks a target's reachability off the control thread, then a bounded deque) and
 :meth:`request_stop` (one attribute), and read its counters and ``events``.
+
+Two ways of controlling the arm: the tool (the controller of ``control:`` on a tool reference:
+a hold, a ruckig move, a mission, a scenario) and the joints (:mod:`uvmsd.control.joint_hold`:
+a joint hold, or a ruckig joint move to a posture). HOLD is a tool hold or a joint hold
+(``hold_kind``), TRACK a tool trajectory or a joint move (``motion``). The joint hold is used
+where a tool hold is unsafe: near a joint limit or a singularity, right after a fault reset,
+after an aborted move; the tool hold takes over only when the arm is clear. A plan whose start
+posture the arm is away from is preceded by a joint move there (homing).
 """
 
 from __future__ import annotations
@@ -22,10 +31,22 @@ import numpy as np
 
 from ..backend import Command, Measurements
 from ..config.loop import LoopConfig
+from ..control.joint_hold import JointHoldLaw, arm_clear
+from ..control.reach import Reach
 from ..control.settings import ControlSettings
-from ..control.types import ToolReference
-from ..model import UvmsModel
-from ..trajectory import Hold
+from ..control.types import StateEstimate, ToolReference
+from ..model import ModelData, UvmsModel
+from ..trajectory import (
+    Hold,
+    JointHold,
+    JointLimits,
+    JointMove,
+    JointReference,
+    MotionError,
+    ToolLimits,
+    at_rest,
+)
+from .commands import ModeCommand, ShoreCommand, TargetCommand, parse_command, refusal
 from .mission import Trajectory, move_to
 from .modes import Flag, Mode, ModeMachine
 from .safety import clamp_torque, safe_torque
@@ -44,7 +65,9 @@ class DaemonTick:
 
     ``plan`` is tracked as soon as the inputs are ready (and again on a ``track`` command);
     ``exit_when_done`` stops the daemon when it ends; ``stop_after`` (s since the first tick)
-    stops it then.
+    stops it then. ``postures`` (name -> joint angles, rad) are the targets of the ``home``,
+    ``stow`` and ``posture`` commands; ``start_posture`` names where a plan starts (homed there
+    first when the arm is away from it; without a plan, the arm is moved there at start).
     """
 
     def __init__(
@@ -55,6 +78,8 @@ class DaemonTick:
         plan: Plan | None = None,
         exit_when_done: bool = False,
         stop_after: float | None = None,
+        postures: dict[str, np.ndarray] | None = None,
+        start_posture: str = "",
     ):
         n = model.n
         self.model, self.loop, self.settings = model, loop, settings
@@ -63,16 +88,33 @@ class DaemonTick:
         self.step = ControlStep(model, settings)
         self.modes = ModeMachine()
         self.plan, self.exit_when_done, self.stop_after = plan, exit_when_done, stop_after
+        self.postures = {k: np.array(v, float) for k, v in (postures or {}).items()}
+        self.start_posture = start_posture
+        motion = loop.motion
+        self.tool_limits = ToolLimits.of(motion)
+        self.joint_limits = JointLimits(motion.joint_speed * model.qdot_max,
+                                        np.full(n, motion.joint_acceleration),
+                                        np.full(n, motion.joint_jerk))
+        jh = loop.joint_hold
+        self.joint_law = JointHoldLaw(model, settings, jh.stiffness, jh.damping)
+        self._reach = Reach(model)  # the supervisor thread's (command checks)
         self.ref = ToolReference()
+        self._ref_next = ToolReference()
         self.path: Trajectory = Hold(np.zeros(3), np.eye(3))
         self.path_end = math.inf
+        self.joints = False  # True: the joint-space law is in control
+        self.joint_path: JointHold | JointMove = JointHold(np.zeros(n))
+        self.jref = JointReference.zeros(n)
+        self._then = ""  # what follows the joint move: "plan" or "hold"
+        self.hold_reason = ""
+        self.joint_error = math.nan
         self.tau = np.zeros(n)
         self.tau_v = np.zeros(6)
         self._safe = np.zeros(n)
         self._fresh = np.zeros(n, bool)
         self._age = np.zeros(n)
         self.cmd = Command(self.tau, None)
-        self.commands: deque[dict] = deque(maxlen=16)
+        self.commands: deque[ShoreCommand] = deque(maxlen=16)
         self.events: deque[tuple[float, str, dict]] = deque(maxlen=1024)
         self.meas: Measurements | None = None
         self.flags = Flag.NONE
@@ -84,6 +126,7 @@ class DaemonTick:
         self._stop_control = False
         self._stop_safe = False
         self._capture = False
+        self._capture_joints = False
         self._plan_on_capture = True
         self._last_slow = -1
         self._rejected = 0
@@ -98,7 +141,11 @@ class DaemonTick:
         self.degraded_ticks = 0
         self.safe_ticks = 0
         self.saturated_ticks = 0
+        self.torque_saturated_ticks = 0
         self.refused_commands = 0
+        self.refused_plans = 0
+        self.aborted_moves = 0
+        self.homings = 0
         self.vehicle_resets = 0
         self.ee_error = math.nan
         self.ee_sq_sum = 0.0
@@ -110,13 +157,32 @@ class DaemonTick:
 
     # ------------------------------------------------------------------ other threads
 
-    def command(self, cmd: dict) -> None:
-        """Queue a validated command (any thread): ``{"kind": "target", "p", "R",
-        "duration"}`` or ``{"kind": "mode", "mode": "hold" | "track" | "stop"}``."""
-        if cmd.get("kind") == "mode" and cmd.get("mode") == "stop":
-            self.request_stop(str(cmd.get("reason", "stop command")))
-        else:
-            self.commands.append(cmd)
+    def command(self, raw: Any) -> None:
+        """Parse a validated shore command (any thread; not real-time: a target's reachability
+        is checked here, ~0.2-5 ms) and queue it for the control thread, or refuse it with a
+        ``command_refused`` event. ``raw`` is ``{"kind": "target", "p", "R", "duration"}`` or
+        ``{"kind": "mode", "mode": "hold" | "track" | "stop" | "home" | "stow" | "posture",
+        "name"}``, each with an optional ``id``."""
+        cmd = parse_command(raw)
+        if isinstance(cmd, str):
+            self._refuse(self.t, raw, cmd)
+            return
+        if isinstance(cmd, ModeCommand) and cmd.mode == "stop":
+            self.request_stop(str(raw.get("reason", "stop command")))
+            return
+        if isinstance(cmd, TargetCommand):
+            est = self.step.estimate
+            if est is None:
+                self._refuse(self.t, raw, "no state estimate yet")
+                return
+            eta, q = np.array(est.eta), np.array(est.q)
+            q_goal, why = self._reach.solve(eta, q, cmd.p, cmd.R,
+                                            self.settings.joint_position_margin)
+            if q_goal is None:
+                self._refuse(self.t, raw, f"target {why}")
+                return
+            cmd = TargetCommand(cmd.id, cmd.p, cmd.R, cmd.duration, cmd.raw, q_goal)
+        self.commands.append(cmd)
 
     def request_stop(self, reason: str) -> None:
         """Begin STOPPING at the next tick (any thread, signal handlers included)."""
@@ -129,8 +195,24 @@ class DaemonTick:
         return self.modes.mode
 
     @property
+    def hold_kind(self) -> str:
+        """Which hold is active in HOLD: ``"joint"`` or ``"tool"`` (``""`` otherwise)."""
+        if self.modes.mode is not Mode.HOLD:
+            return ""
+        return "joint" if self.joints else "tool"
+
+    @property
+    def motion(self) -> str:
+        """What the arm follows: ``joint_hold``, ``joint_move``, ``tool_hold`` or ``tool_move``
+        (a target, mission or scenario)."""
+        if self.joints:
+            return "joint_move" if isinstance(self.joint_path, JointMove) else "joint_hold"
+        return "tool_hold" if isinstance(self.path, Hold) else "tool_move"
+
+    @property
     def ee_rms(self) -> float:
-        """RMS tool error (m) against the daemon's own reference, over the controlled ticks."""
+        """RMS tool error (m) against the daemon's own reference, over the ticks under tool
+        control."""
         return math.sqrt(self.ee_sq_sum / self.ee_count) if self.ee_count else math.nan
 
     # ------------------------------------------------------------------ the tick
@@ -176,10 +258,8 @@ class DaemonTick:
         controlled = False
         if mode is Mode.HOLD or mode is Mode.TRACK:
             controlled = self._control(i, t, meas, joints_fresh, joints_finite, vehicle_fresh)
-            if controlled and self.modes.mode is Mode.TRACK and t >= self.path_end:
-                self._go(Mode.HOLD, t, "trajectory done")
-                if self.exit_when_done:
-                    self.request_stop("trajectory done")
+            if controlled and self.modes.mode is Mode.TRACK:
+                self._progress(t)
         elif mode is Mode.STOPPING:
             controlled = self._stopping(i, t, meas, joints_fresh, joints_finite, vehicle_fresh)
         if not controlled:
@@ -221,21 +301,28 @@ class DaemonTick:
             if not self._capture:
                 self._vehicle_reset(t)
         data = step.evaluate(est)
-        if self._capture:  # entering HOLD: hold the tool where it is
-            self._capture = False
-            self.eta_start[:] = est.eta
-            self._hold_at(data.p_e, data.R_e)
-            step.restart()
-            if self.plan is not None and self._plan_on_capture:
-                self._plan_on_capture = False
-                self._start_plan(t, data.p_e, data.R_e, est.q)
+        if self._capture:  # entering HOLD
+            self._on_capture(t, est, data)
+        block = i // self.slow_every
+        slow = block != self._last_slow
+        self._last_slow = block
+        if slow and not self.joints and self.modes.mode is not Mode.STOPPING:
+            why = arm_clear(self.model, data, est.q, 0.5 * self.settings.joint_position_margin,
+                            0.5 * self.loop.joint_hold.min_sigma)
+            if why:  # a tool hold or move would fight a limit or a singularity
+                self._joint_hold(t, est.q, f"arm not clear: {why}", "joint_hold")
+        if self.joints:
+            return self._control_joints(t, est, data)
+        return self._control_tool(t, est, data, slow, degraded)
+
+    def _control_tool(self, t: float, est: StateEstimate, data: ModelData, slow: bool,
+                      degraded: bool) -> bool:
+        """The tool-space controller on the tool reference (real-time)."""
+        step = self.step
         ref = self.path.sample(t, self.ref)
         if not (finite(ref.p) and finite(ref.R) and finite(ref.v) and finite(ref.a)):
             self.flags |= Flag.NON_FINITE
             return self._fault(t, "non-finite reference")
-        block = i // self.slow_every
-        slow = block != self._last_slow
-        self._last_slow = block
         out = step.control(t, est, ref, slow, degraded)
         if out.fault:
             self.flags |= Flag.CONTROLLER_FAULT
@@ -253,6 +340,8 @@ class DaemonTick:
         if out.saturated:
             self.flags |= Flag.SATURATED
             self.saturated_ticks += 1
+        if out.torque_saturated:
+            self.torque_saturated_ticks += 1
         d = data.p_e - ref.p
         e = math.sqrt(float(d @ d))
         self.ee_error = e
@@ -260,11 +349,97 @@ class DaemonTick:
         self.ee_count += 1
         if e > self.ee_max:
             self.ee_max = e
+        self._drift(est)
+        if (e > self.loop.motion.abort_error and self.modes.mode is Mode.TRACK):
+            self._abort(t, est.q, f"tool error {1e3 * e:.0f} mm beyond loop.motion.abort_error")
+        return True
+
+    def _control_joints(self, t: float, est: StateEstimate, data: ModelData) -> bool:
+        """The joint-space law on the joint reference (real-time); the tool reference shown
+        in telemetry is the tool's own pose."""
+        jr = self.joint_path.sample(t, self.jref)
+        out = self.step.joint_control(est, self.joint_law, jr.q, jr.qdot, jr.qddot)
+        if out.fault:
+            self.flags |= Flag.CONTROLLER_FAULT
+            return self._fault(t, "joint hold: non-finite torque")
+        if not clamp_torque(out.tau_m, self.model.tau_max, self.tau):
+            self.flags |= Flag.NON_FINITE
+            return self._fault(t, "non-finite torque")
+        if self.settings.passive:
+            self.cmd.tau_v = None
+        else:
+            self.tau_v[:] = 0.0
+            self.cmd.tau_v = self.tau_v
+        if out.saturated:
+            self.flags |= Flag.SATURATED
+            self.saturated_ticks += 1
+            self.torque_saturated_ticks += 1
+        err = float(np.abs(jr.q - est.q).max())
+        self.joint_error = err
+        self.ref.p[:] = data.p_e
+        self.ref.R[:] = data.R_e
+        self.ee_error = 0.0
+        self._drift(est)
+        if err > self.loop.motion.abort_joint_error and isinstance(self.joint_path, JointMove):
+            self._abort(t, est.q, f"joint error {err:.2f} rad beyond "
+                        "loop.motion.abort_joint_error")
+        return True
+
+    def _drift(self, est: StateEstimate) -> None:
         d = est.eta[:3] - self.eta_start[:3]
         self.drift = math.sqrt(float(d @ d))
         if self.drift > self.drift_max:
             self.drift_max = self.drift
-        return True
+
+    def _progress(self, t: float) -> None:
+        """TRACK: a joint move or a tool trajectory that has ended (not real-time critical
+        at that one tick: a plan may be built)."""
+        if self.joints:
+            if t < self.joint_path.end:
+                return
+            est, data = self.step.estimate, self.step.data
+            then, self._then = self._then, ""
+            self.events.append((t, "posture_reached", {"q": est.q.tolist()}))
+            if then == "plan" and self.plan is not None:
+                self._begin_plan(t, data.p_e, data.R_e, est.q)
+            else:
+                self._settle(t, est, data, "posture reached")
+            return
+        if t >= self.path_end:
+            self._go(Mode.HOLD, t, "trajectory done")
+            if self.exit_when_done:
+                self.request_stop("trajectory done")
+
+    def _settle(self, t: float, est: StateEstimate, data: ModelData, reason: str) -> None:
+        """HOLD where the arm is: the tool hold when the arm is clear, else the joint hold."""
+        why = arm_clear(self.model, data, est.q, self.settings.joint_position_margin,
+                        self.loop.joint_hold.min_sigma)
+        if why:
+            self._joint_hold(t, np.array(self.joint_path.sample(t, self.jref).q), why)
+        else:
+            self._tool_hold(data.p_e, data.R_e)
+        if self.modes.mode is not Mode.HOLD:
+            self._go(Mode.HOLD, t, reason)
+
+    def _on_capture(self, t: float, est: StateEstimate, data: ModelData) -> None:
+        """Entering HOLD (inputs ready, a fault reset, a vehicle reset): where to hold, and
+        the plan or the start posture."""
+        self._capture = False
+        self.eta_start[:] = est.eta
+        self.step.restart()
+        if self._capture_joints:  # a fault reset: the joint hold where the arm lies
+            self._capture_joints = False
+            self._joint_hold(t, est.q, "fault reset")
+            return
+        if self.joints and isinstance(self.joint_path, JointMove):
+            return  # a vehicle reset during a joint move: joint references do not move
+        self._settle(t, est, data, "hold")
+        if self._plan_on_capture:
+            self._plan_on_capture = False
+            if self.plan is not None:
+                self._start_plan(t, est, data)
+            elif self.start_posture:
+                self._move_to_posture(t, est, self.start_posture, "hold")
 
     def _stopping(self, i: int, t: float, meas: Measurements, joints_fresh: bool,
                   joints_finite: bool, vehicle_fresh: bool) -> bool:
@@ -330,33 +505,115 @@ class DaemonTick:
         """The vehicle's estimate jumped (autopilot reboot, EKF reset, a long-stale position
         replaced): a NED reference of the old frame would throw the arm at a point that moved
         with it, so hold the tool where it is now; a mission is not resumed (a ``track``
-        command restarts it)."""
+        command restarts it). A joint hold or move is not in the NED frame: it goes on."""
         self.vehicle_resets += 1
+        self.events.append((t, "vehicle_reset", {"resets": self._vehicle_resets}))
+        if self.joints:
+            return
         self._capture = True
         self._plan_on_capture = False
-        self.events.append((t, "vehicle_reset", {"resets": self._vehicle_resets}))
         if self.modes.mode is Mode.TRACK:
             self._go(Mode.HOLD, t, "vehicle estimate reset")
 
-    def _hold_at(self, p: np.ndarray, R: np.ndarray) -> None:
+    def _tool_hold(self, p: np.ndarray, R: np.ndarray) -> None:
+        if self.joints:
+            self.step.restart()
+        self.joints = False
+        self.hold_reason = ""
         self.path = Hold(np.array(p, float), np.array(R, float))
         self.path_end = math.inf
 
-    def _start_plan(self, t: float, p: np.ndarray, R: np.ndarray, q: np.ndarray) -> bool:
-        """Start the plan (mission or scenario) from the tool pose ``(p, R)``, unless a joint
-        ``q`` lies within the soft-limit margin of its limit: a mission is relative to where
-        the tool is, so from there it would run into the limit (an arm that fell before the
-        daemon took it over); then stay in HOLD with a ``plan_refused`` event."""
+    def _joint_hold(self, t: float, q: np.ndarray, reason: str, event: str = "") -> None:
+        """The joint hold at ``q`` (rad), HOLD (from TRACK)."""
+        self.joints = True
+        self.joint_path = JointHold(np.array(q, float))
+        self._then = ""
+        self.hold_reason = reason
+        if event:
+            self.events.append((t, event, {"reason": reason, "q": np.asarray(q).tolist()}))
+        if self.modes.mode is Mode.TRACK:
+            self._go(Mode.HOLD, t, f"joint hold: {reason}")
+
+    def _abort(self, t: float, q: np.ndarray, reason: str) -> None:
+        """A move tracked too badly: stop into the joint hold where the arm is."""
+        self.aborted_moves += 1
+        self._joint_hold(t, q, f"move aborted: {reason}", "move_aborted")
+
+    def _joint_start(self, est: StateEstimate) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Where a joint move starts: the joint reference when the joints are controlled (no
+        jump in velocity or acceleration), else the measured joints at rest acceleration."""
+        if self.joints:
+            jr = self.joint_path.sample(self.t, self.jref)
+            return jr.q.copy(), jr.qdot.copy(), jr.qddot.copy()
+        return est.q.copy(), est.qdot.copy(), np.zeros(self.model.n)
+
+    def _move_to_posture(self, t: float, est: StateEstimate, name: str, then: str) -> str:
+        """A joint move to the posture ``name`` then ``then`` ("plan" or "hold"); TRACK.
+        Returns why it cannot be made, or ``""``."""
+        q1 = self.postures.get(name)
+        if q1 is None:
+            known = ", ".join(sorted(self.postures)) or "none configured"
+            return f"unknown posture {name!r} (postures: {known})"
         m, margin = self.model, self.settings.joint_position_margin
-        near = np.flatnonzero((q - m.q_min < margin) | (m.q_max - q < margin))
-        if near.size:
-            self.events.append((t, "plan_refused", {
-                "reason": f"joints {near.tolist()} within {margin:g} rad of their limits "
-                          "(control.joint_position_margin)", "q": q.tolist()}))
-            return False
+        out = np.flatnonzero((q1 < m.q_min + margin) | (q1 > m.q_max - margin))
+        if len(q1) != m.n or out.size:
+            return f"posture {name!r} outside the joint limits (joints {out.tolist()})"
+        try:
+            move = JointMove(t, *self._joint_start(est), q1, self.joint_limits)
+        except MotionError as e:
+            return f"joint move to {name!r}: {e}"
+        self.joints = True
+        self.joint_path = move
+        self._then = then
+        self.hold_reason = ""
+        self.homings += 1
+        self.events.append((t, "joint_move", {"posture": name, "then": then,
+                                              "duration_s": round(move.duration, 3),
+                                              "from": est.q.tolist()}))
+        if self.modes.mode is not Mode.TRACK:
+            self._go(Mode.TRACK, t, f"joint move to {name}")
+        return ""
+
+    def _start_plan(self, t: float, est: StateEstimate, data: ModelData) -> bool:
+        """Start the plan: first a joint move to its start posture when the arm is away from
+        it, else the plan from the tool pose where it is. Refused (HOLD, ``plan_refused``)
+        only when that move cannot be made, or, without a start posture, when the arm is not
+        clear of its limits (a plan is relative to the tool pose: from there it would run into
+        them)."""
+        name = self.start_posture
+        if name:
+            q1 = self.postures.get(name)
+            near = q1 is not None and len(q1) == len(est.q) and float(
+                np.abs(q1 - est.q).max()) <= self.loop.motion.posture_tolerance
+            if not near:
+                why = self._move_to_posture(t, est, name, "plan")
+                if why:
+                    return self._refuse_plan(t, est.q, why)
+                return True
+        return self._begin_plan(t, data.p_e, data.R_e, est.q)
+
+    def _begin_plan(self, t: float, p: np.ndarray, R: np.ndarray, q: np.ndarray) -> bool:
+        """The plan from the tool pose ``(p, R)`` (NED), the arm at ``q``."""
+        data = self.step.data
+        why = arm_clear(self.model, data, q, self.settings.joint_position_margin,
+                        self.loop.joint_hold.min_sigma)
+        if why:
+            self._joint_hold(t, q, why)
+            return self._refuse_plan(t, q, f"{why} (control.joint_position_margin)")
+        self._tool_hold(p, R)
         self.path = self.plan(t, p.copy(), R.copy())
         self.path_end = float(getattr(self.path, "end", math.inf))
+        if self.modes.mode is Mode.TRACK:
+            self.events.append((t, "plan", {"reason": "after the joint move"}))
+            return True
         return self._go(Mode.TRACK, t, "plan")
+
+    def _refuse_plan(self, t: float, q: np.ndarray, reason: str) -> bool:
+        self.refused_plans += 1
+        self.events.append((t, "plan_refused", {"reason": reason, "q": np.asarray(q).tolist()}))
+        if self.modes.mode is Mode.TRACK:
+            self._go(Mode.HOLD, t, "plan refused")
+        return False
 
     def _begin_stop(self, t: float, reason: str) -> None:
         mode = self.modes.mode
@@ -364,40 +621,90 @@ class DaemonTick:
         self.stop_reason = reason
         self._stop_control = mode is Mode.HOLD or mode is Mode.TRACK
         if self._stop_control:
-            self._hold_at(self.ref.p, self.ref.R)
+            if self.joints:
+                self.joint_path = JointHold(np.array(self.joint_path.sample(t, self.jref).q))
+            else:
+                self._tool_hold(self.ref.p, self.ref.R)
         self._go(Mode.STOPPING, t, reason)
 
-    def _handle(self, cmd: dict, t: float, inputs_ok: bool) -> None:
-        """A command from the supervisor (not real-time critical: allocates)."""
+    def _refuse(self, t: float, raw: Any, reason: str) -> None:
+        self.refused_commands += 1
+        self.events.append((t, "command_refused", refusal(raw, reason,
+                                                          mode=self.modes.mode.name)))
+
+    def _handle(self, cmd: ShoreCommand, t: float, inputs_ok: bool) -> None:
+        """A typed command from the supervisor (not real-time critical: allocates)."""
         mode = self.modes.mode
-        kind = cmd.get("kind")
-        ok = False
-        if kind == "target" and mode in (Mode.HOLD, Mode.TRACK):
-            p = np.asarray(cmd.get("p"), float).reshape(3)
-            R = np.asarray(cmd.get("R"), float).reshape(3, 3)
-            if finite(p) and finite(R):
-                self.path = move_to(t, self.ref.p.copy(), self.ref.R.copy(), p, R,
-                                    self.loop.motion, float(cmd.get("duration", 0.0)))
-                self.path_end = self.path.end
-                ok = mode is Mode.TRACK or self._go(Mode.TRACK, t, "target command")
-        elif kind == "mode" and cmd.get("mode") == "hold":
-            if mode is Mode.TRACK:
-                self._hold_at(self.ref.p, self.ref.R)
-                ok = self._go(Mode.HOLD, t, "hold command")
-            elif mode is Mode.FAULT and inputs_ok:
-                self._capture = True
+        why = self._apply(cmd, t, mode, inputs_ok)
+        if why:
+            self._refuse(t, cmd.raw, why)
+
+    def _apply(self, cmd: ShoreCommand, t: float, mode: Mode, inputs_ok: bool) -> str:
+        """Carry out ``cmd``; ``""`` or why it was refused."""
+        est, data = self.step.estimate, self.step.data
+        controlled = mode in (Mode.HOLD, Mode.TRACK) and est is not None
+        if isinstance(cmd, TargetCommand):
+            if not controlled:
+                return f"no target in {mode.name}"
+            return self._target(cmd, t, est, data)
+        if cmd.mode == "hold":
+            if mode is Mode.FAULT:
+                if not inputs_ok:
+                    return "inputs not healthy: the fault stays latched"
+                self._capture = self._capture_joints = True
                 self._plan_on_capture = False
-                ok = self._go(Mode.HOLD, t, "fault reset (hold command)")
-            else:
-                ok = mode is Mode.HOLD
-        elif (kind == "mode" and cmd.get("mode") == "track" and mode is Mode.HOLD
-              and self.plan is not None):
-            est = self.step.estimate
-            ok = est is not None and self._start_plan(t, self.ref.p, self.ref.R, est.q)
-        if not ok:
-            self.refused_commands += 1
-            self.events.append((t, "command_refused", {"command": repr(cmd)[:200],
-                                                       "mode": mode.name}))
+                self._go(Mode.HOLD, t, "fault reset (hold command)")
+                return ""
+            if not controlled:
+                return f"no hold in {mode.name}"
+            if self.joints:
+                if mode is Mode.TRACK:  # stop the joint move where its reference is
+                    self._joint_hold(t, self.joint_path.sample(t, self.jref).q, "hold command")
+                    return ""
+                why = arm_clear(self.model, data, est.q, self.settings.joint_position_margin,
+                                self.loop.joint_hold.min_sigma)
+                if why:
+                    return f"joint hold kept: {why}"
+                self._tool_hold(data.p_e, data.R_e)
+                self.events.append((t, "tool_hold", {"reason": "hold command, arm clear"}))
+                return ""
+            if mode is Mode.TRACK:
+                self._tool_hold(self.ref.p, self.ref.R)
+                self._go(Mode.HOLD, t, "hold command")
+            return ""
+        if cmd.mode == "track":
+            if mode is not Mode.HOLD or self.plan is None or est is None:
+                return "track: no plan" if self.plan is None else f"no track in {mode.name}"
+            ok = self._start_plan(t, est, data)
+            return "" if ok else "track: the plan was refused (see plan_refused)"
+        # home, stow, posture
+        if not controlled:
+            return f"no posture move in {mode.name}"
+        return self._move_to_posture(t, est, cmd.name, "hold")
+
+    def _target(self, cmd: TargetCommand, t: float, est: StateEstimate, data: ModelData) -> str:
+        """A tool move to the target, taken over from the present motion."""
+        if self.joints:
+            why = arm_clear(self.model, data, est.q, self.settings.joint_position_margin,
+                            self.loop.joint_hold.min_sigma)
+            if why:
+                return f"target: joint hold kept: {why}"
+            start = at_rest(data.p_e, data.R_e)
+            twist = data.J_e @ self.step.mu
+            start.v[:], start.w[:] = twist[:3], twist[3:]
+        else:
+            start = self.path.sample(t, self._ref_next)
+            start = ToolReference(start.p.copy(), start.R.copy(), start.v.copy(),
+                                  start.w.copy(), start.a.copy(), start.alpha.copy())
+        try:
+            path = move_to(t, start, cmd.p, cmd.R, self.tool_limits, cmd.duration)
+        except MotionError as e:
+            return f"target: {e}"
+        self._tool_hold(start.p, start.R)
+        self.path, self.path_end = path, path.end
+        if self.modes.mode is not Mode.TRACK:
+            self._go(Mode.TRACK, t, "target command")
+        return ""
 
     # ------------------------------------------------------------------ telemetry
 
