@@ -415,7 +415,7 @@ class DaemonTick:
         why = arm_clear(self.model, data, est.q, self.settings.joint_position_margin,
                         self.loop.joint_hold.min_sigma)
         if why:
-            self._joint_hold(t, np.array(self.joint_path.sample(t, self.jref).q), why)
+            self._joint_hold(t, self._joint_start(est)[0], why)
         else:
             self._tool_hold(data.p_e, data.R_e)
         if self.modes.mode is not Mode.HOLD:

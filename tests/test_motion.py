@@ -1,0 +1,361 @@
+"""Motion an operator can trust: ruckig moves within their limits and continuous when
+re-targeted, the joint-space hold and its mode transitions, homing from fallen postures, move
+aborts, target reachability, typed commands, and the torque clamp over the new paths."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from sim.backend import SimBackend, SimOptions, passive_equilibrium
+from uvmsd.backend import JointMeasurement, Measurements, VehicleMeasurement
+from uvmsd.cli import DEFAULT_CONFIG
+from uvmsd.config import load_config
+from uvmsd.config.postures import postures
+from uvmsd.control.linalg import so3_exp, so3_log
+from uvmsd.control.types import ToolReference
+from uvmsd.daemon import DaemonTick, Mode
+from uvmsd.daemon.commands import ModeCommand, TargetCommand, parse_command, refusal
+from uvmsd.daemon.mission import load_mission, mission_trajectory, move_to
+from uvmsd.model import build_model
+from uvmsd.trajectory import JointLimits, JointMove, JointReference, ToolLimits, ToolMove, at_rest
+
+DT = 0.002
+T0 = 100.0
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_config(DEFAULT_CONFIG)
+
+
+@pytest.fixture(scope="module")
+def model(cfg):
+    return build_model(cfg.plant)
+
+
+def _samples(path, t0, t1, dt=DT):
+    """p, v, a, R, w, alpha sampled every ``dt`` from ``t0`` to ``t1``."""
+    ref = ToolReference()
+    out = {k: [] for k in ("p", "v", "a", "R", "w", "alpha")}
+    for t in np.arange(t0, t1, dt):
+        path.sample(t, ref)
+        for k in out:
+            out[k].append(np.array(getattr(ref, k)))
+    return {k: np.array(v) for k, v in out.items()}
+
+
+# ---------------------------------------------------------------- the generators
+
+
+def test_tool_move_is_consistent_and_within_its_limits(cfg):
+    L = ToolLimits.of(cfg.loop.motion)
+    start = at_rest(np.array([0.3, 0.1, 0.5]), np.eye(3))
+    R1 = so3_exp(np.array([0.0, 0.4, 0.2]))
+    move = ToolMove(0.0, start, start.p + [0.12, -0.05, 0.08], R1, L)
+    s = _samples(move, 0.0, move.duration + 0.1, 1e-3)
+    # finite differences: v = dp/dt, a = dv/dt, w from R(t + h) R(t)^T
+    assert np.allclose(np.diff(s["p"], axis=0) / 1e-3, 0.5 * (s["v"][1:] + s["v"][:-1]),
+                       atol=1e-4)
+    assert np.allclose(np.diff(s["v"], axis=0) / 1e-3, 0.5 * (s["a"][1:] + s["a"][:-1]),
+                       atol=1e-3)
+    w_fd = np.array([so3_log(b @ a.T) / 1e-3 for a, b in zip(s["R"][:-1], s["R"][1:],
+                                                             strict=True)])
+    assert np.allclose(w_fd, 0.5 * (s["w"][1:] + s["w"][:-1]), atol=1e-3)
+    speed = np.linalg.norm(s["v"], axis=1)
+    acc = np.linalg.norm(s["a"], axis=1)
+    jerk = np.linalg.norm(np.diff(s["a"], axis=0), axis=1) / 1e-3
+    assert speed.max() <= L.speed * 1.001 and acc.max() <= L.acceleration * 1.001
+    assert jerk.max() <= L.jerk * 1.01
+    assert np.linalg.norm(s["w"], axis=1).max() <= L.angular_speed * 1.001
+    assert np.allclose(s["p"][-1], start.p + [0.12, -0.05, 0.08], atol=1e-9)
+    assert np.allclose(s["R"][-1], R1, atol=1e-9)
+    assert np.allclose(s["v"][-1], 0.0) and np.allclose(s["w"][-1], 0.0)
+
+
+def test_a_move_lasts_at_least_its_minimum_duration(cfg):
+    move = ToolMove(0.0, at_rest(np.zeros(3), np.eye(3)), [0.01, 0, 0], np.eye(3),
+                    cfg.loop.motion, minimum_duration=3.0)
+    assert move.duration == pytest.approx(3.0)
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_retargeting_on_random_targets_is_continuous(seed):
+    """A new target every 0.5 s, taken over from the present state: velocity continuous, the
+    acceleration changing by at most the jerk limit x the period (per tick)."""
+    cfg = load_config(DEFAULT_CONFIG)
+    L = ToolLimits.of(cfg.loop.motion)
+    rng = np.random.default_rng(seed)
+    path = move_to(0.0, at_rest(np.zeros(3), np.eye(3)), rng.uniform(-0.2, 0.2, 3),
+                   so3_exp(rng.uniform(-0.3, 0.3, 3)), L)
+    ref, t, prev = ToolReference(), 0.0, None
+    for k in range(1, 21):
+        while t < 0.5 * k - 1e-9:
+            path.sample(t, ref)
+            state = np.concatenate((ref.v, ref.a, ref.w, ref.alpha))
+            if prev is not None:
+                dv = np.linalg.norm(state[:3] - prev[:3])
+                da = np.linalg.norm(state[3:6] - prev[3:6])
+                dw = np.linalg.norm(state[6:9] - prev[6:9])
+                # continuous: bounded by the acceleration (while a re-target brakes an axis
+                # that got a smaller share of the limit, the norm may reach sqrt(2) x the limit)
+                assert dv <= L.acceleration * DT * 1.42
+                assert da <= L.jerk * DT * 1.01 + 1e-12
+                assert dw <= L.angular_acceleration * DT * 1.42
+            prev = state
+            t += DT
+        start = path.sample(t, ToolReference())
+        path = move_to(t, start, rng.uniform(-0.2, 0.2, 3), so3_exp(rng.uniform(-0.3, 0.3, 3)),
+                       L)
+
+
+def test_joint_move_within_per_joint_limits(model):
+    n = model.n
+    lim = JointLimits(np.full(n, 0.5), np.full(n, 1.0), np.full(n, 5.0))
+    q0 = np.linspace(-2.5, 2.5, n)
+    q1 = np.linspace(1.0, -1.0, n)
+    move = JointMove(0.0, q0, np.full(n, 0.3), np.zeros(n), q1, lim)
+    ref = JointReference.zeros(n)
+    rows = []
+    for t in np.arange(0.0, move.duration + 0.1, 1e-3):
+        move.sample(t, ref)
+        rows.append(np.concatenate((ref.q, ref.qdot, ref.qddot)))
+    rows = np.array(rows)
+    assert np.abs(rows[:, n:2 * n]).max() <= 0.5 * 1.001
+    assert np.abs(rows[:, 2 * n:]).max() <= 1.0 * 1.001
+    assert (np.abs(np.diff(rows[:, 2 * n:], axis=0)) / 1e-3).max() <= 5.0 * 1.01
+    assert np.allclose(rows[0, :n], q0) and np.allclose(rows[0, n:2 * n], 0.3)
+    assert np.allclose(rows[-1, :n], q1, atol=1e-9)
+
+
+def test_shipped_missions_take_the_new_limits(cfg):
+    L = ToolLimits.of(cfg.loop.motion)
+    path = mission_trajectory(load_mission("demo"), 0.0, np.zeros(3), np.eye(3), L)
+    s = _samples(path, 0.0, 12.0)
+    assert np.linalg.norm(s["v"], axis=1).max() <= L.speed * 1.001
+    assert (np.linalg.norm(np.diff(s["a"], axis=0), axis=1) / DT).max() <= L.jerk * 1.01
+
+
+# ---------------------------------------------------------------- typed commands
+
+
+def test_commands_parse_into_typed_values_or_a_reason():
+    cmd = parse_command({"kind": "target", "p": [1, 2, 3], "R": np.eye(3).tolist(),
+                         "duration": 2, "id": 7})
+    assert isinstance(cmd, TargetCommand) and cmd.id == 7 and cmd.p.shape == (3,)
+    assert isinstance(parse_command({"kind": "mode", "mode": "home"}), ModeCommand)
+    assert parse_command({"kind": "mode", "mode": "posture", "name": "stow"}).name == "stow"
+    for bad in ({"kind": "target", "p": [1, 2], "R": np.eye(3).tolist()},
+                {"kind": "target", "p": [1, 2, math.nan], "R": np.eye(3).tolist()},
+                {"kind": "target", "p": [1, 2, 3], "R": (2 * np.eye(3)).tolist()},
+                {"kind": "mode", "mode": "posture"}, {"kind": "mode", "mode": "fly"},
+                {"kind": "jump"}, [1, 2], None):
+        assert isinstance(parse_command(bad), str)
+    event = refusal({"kind": "mode", "mode": "fly", "id": "a1"}, "no\nsecond line")
+    assert event == {"id": "a1", "reason": "no",
+                     "command": {"kind": "mode", "mode": "fly", "id": "a1"}}
+    assert refusal(object(), "x")["id"] is None
+
+
+# ---------------------------------------------------------------- the daemon's tick
+
+
+class Rig:
+    """A DaemonTick against the simulated ODIN in lock-step, started at ``q0``."""
+
+    def __init__(self, cfg, model, q0=None, plan=None, start_posture="", mutate=None, **kw):
+        q0 = np.array(cfg.postures["home"] if q0 is None else q0, float)
+        eta0 = passive_equilibrium(model, q0, np.zeros(6))
+        self.backend = SimBackend(model, SimOptions(plant_rate_hz=1000.0), eta0, q0)
+        self.backend.activate()
+        self.model = model
+        self.tick = DaemonTick(model, cfg.control, cfg.loop, plan, postures=postures(cfg),
+                               start_posture=start_posture, **kw)
+        self.i, self.t, self.mutate = 0, T0, mutate
+        self.peak = 0.0
+        self.cmd = None
+
+    def run(self, n=1, until=None, limit=20000):
+        for _ in range(limit if until else n):
+            meas = self.backend.read(self.t, DT)
+            if self.mutate is not None:
+                meas = self.mutate(_copy(meas), self.t)
+            self.cmd = self.tick.tick(self.i, self.t, meas)
+            tau = self.cmd.tau_m
+            assert np.isfinite(tau).all() and np.all(np.abs(tau) <= self.model.tau_max)
+            self.peak = max(self.peak, float(np.max(np.abs(tau) / self.model.tau_max)))
+            self.backend.write(self.t, DT, self.cmd)
+            self.i += 1
+            self.t += DT
+            if until is not None and until(self.tick):
+                return self
+        assert until is None, "condition never met"
+        return self
+
+
+def _copy(m: Measurements) -> Measurements:
+    v, j = m.vehicle, m.joints
+    return Measurements(
+        m.t,
+        VehicleMeasurement(v.eta.copy(), v.nu.copy(), v.attitude_stamp, v.position_stamp,
+                           v.resets),
+        JointMeasurement(j.q.copy(), j.qdot.copy(), j.tau.copy(), j.stamp.copy()),
+    )
+
+
+def _kinds(k):
+    return [kind for _, kind, _ in k.events]
+
+
+def test_fault_reset_holds_the_joints_then_tool_hold_then_home(cfg, model):
+    stale = {"on": False}
+
+    def mutate(meas, t):
+        if stale["on"]:
+            meas.joints.stamp[1] = t - 1.0
+        return meas
+
+    rig = Rig(cfg, model, mutate=mutate).run(until=lambda k: k.mode is Mode.HOLD)
+    k = rig.tick
+    assert k.hold_kind == "tool"
+    stale["on"] = True
+    rig.run(until=lambda k: k.mode is Mode.FAULT)
+    rig.run(300)  # the safe action: the arm sags
+    stale["on"] = False
+    rig.run(5)
+    k.command({"kind": "mode", "mode": "hold"})
+    rig.run(1)
+    q_reset = k.step.estimate.q.copy()
+    assert k.mode is Mode.HOLD and k.hold_kind == "joint" and k.hold_reason == "fault reset"
+    rig.peak = 0.0
+    rig.run(1000)
+    assert np.abs(k.step.estimate.q - q_reset).max() < 0.05
+    assert rig.peak < 0.8
+    k.command({"kind": "mode", "mode": "hold"})  # the arm sagged into its limits: refused
+    rig.run(1)
+    assert k.hold_kind == "joint"
+    assert "joint hold kept" in [f for _, kind, f in k.events if kind == "command_refused"][-1][
+        "reason"]
+    k.command({"kind": "mode", "mode": "home", "id": 3})
+    rig.run(1)
+    assert k.mode is Mode.TRACK and k.motion == "joint_move"
+    planned = k.joint_path.duration
+    t_start = rig.t
+    rig.run(until=lambda k: k.mode is Mode.HOLD)
+    assert rig.t - t_start <= 1.1 * planned + 0.01
+    home = np.array(cfg.postures["home"])
+    assert np.abs(k.step.estimate.q - home).max() < 0.03  # there at the planned time
+    rig.run(500)  # then the tool hold (the arm clear) holds the tool in NED
+    assert k.faults == 1 and k.hold_kind == "tool"
+
+
+def test_posture_commands_and_their_refusals(cfg, model):
+    rig = Rig(cfg, model).run(until=lambda k: k.mode is Mode.HOLD)
+    k = rig.tick
+    k.command({"kind": "mode", "mode": "posture", "name": "nowhere", "id": "x"})
+    rig.run(1)
+    refused = [f for _, kind, f in k.events if kind == "command_refused"]
+    assert refused[-1]["id"] == "x" and "unknown posture 'nowhere'" in refused[-1]["reason"]
+    assert refused[-1]["command"]["name"] == "nowhere"
+    k.command({"kind": "mode", "mode": "stow"})
+    rig.run(1)
+    assert k.motion == "joint_move"
+    rig.run(1000)
+    k.command({"kind": "mode", "mode": "hold"})  # stops the move where its reference is
+    rig.run(1)
+    assert k.mode is Mode.HOLD and k.hold_kind == "joint"
+
+
+def test_unreachable_target_is_refused_with_the_reason(cfg, model):
+    rig = Rig(cfg, model).run(until=lambda k: k.mode is Mode.HOLD)
+    k = rig.tick
+    rig.run(5)
+    far = k.ref.p + np.array([0.6, 0.6, 0.6])  # inside a 1.5 m radius, out of the arm's reach
+    k.command({"kind": "target", "p": far.tolist(), "R": k.ref.R.tolist(), "duration": 1.0,
+               "id": 9})
+    rig.run(1)
+    assert k.mode is Mode.HOLD
+    event = [f for _, kind, f in k.events if kind == "command_refused"][-1]
+    assert event["id"] == 9 and "not reachable" in event["reason"]
+    near = k.ref.p + np.array([0.0, 0.0, -0.05])
+    k.command({"kind": "target", "p": near.tolist(), "R": k.ref.R.tolist(), "duration": 1.0})
+    rig.run(1)
+    assert k.mode is Mode.TRACK
+
+
+def test_a_move_tracked_too_badly_aborts_into_the_joint_hold(cfg, model):
+    bias = {"dq": 0.0}
+
+    def mutate(meas, t):
+        meas.joints.q[1] += bias["dq"]
+        return meas
+
+    rig = Rig(cfg, model, mutate=mutate).run(until=lambda k: k.mode is Mode.HOLD)
+    k = rig.tick
+    rig.run(5)
+    k.command({"kind": "target", "p": (k.ref.p + [0, 0, -0.05]).tolist(),
+               "R": k.ref.R.tolist(), "duration": 2.0})
+    rig.run(100)
+    assert k.mode is Mode.TRACK
+    bias["dq"] = 0.4  # the encoder slips: the tool seems 0.2 m off
+    rig.run(until=lambda k: k.mode is Mode.HOLD, limit=50)
+    assert k.hold_kind == "joint" and "move_aborted" in _kinds(k) and k.aborted_moves == 1
+
+
+@settings(max_examples=3, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(1, 2**31 - 1))
+def test_homing_from_a_fallen_posture_then_the_mission(seed):
+    """The arm lies at its joint limits (it fell before the daemon took it over): homed in
+    joint space, then the mission flies; no fault, no refused plan, no saturation."""
+    cfg = load_config(DEFAULT_CONFIG)
+    model = _MODEL.get("m") or _MODEL.setdefault("m", build_model(cfg.plant))
+    rng = np.random.default_rng(seed)
+    q0 = np.where(rng.random(model.n) < 0.5, model.q_min + 0.02, model.q_max - 0.02)
+    mission = load_mission("demo")
+    plan = lambda t0, p0, R0: mission_trajectory(mission, t0, p0, R0, cfg.loop.motion)  # noqa: E731
+    rig = Rig(cfg, model, q0=q0, plan=plan, start_posture="home")
+    k = rig.tick
+    rig.run(until=lambda k: "posture_reached" in _kinds(k), limit=8000)
+    assert k.mode is Mode.TRACK and k.motion == "tool_move"
+    rig.run(1500)
+    assert k.faults == 0 and k.refused_plans == 0 and k.aborted_moves == 0
+    assert k.torque_saturated_ticks <= 0.01 * k.ticks
+    assert k.ee_rms < 0.02
+
+
+_MODEL: dict = {}
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), min_size=6,
+                max_size=6),
+       st.sampled_from(["joint_hold", "joint_move"]))
+def test_torque_clamped_on_the_joint_paths_whatever_the_inputs(values, path):
+    cfg = load_config(DEFAULT_CONFIG)
+    model = _MODEL.get("m") or _MODEL.setdefault("m", build_model(cfg.plant))
+    rig = _RIGS.get(path)
+    if rig is None:
+        rig = _RIGS[path] = Rig(cfg, model).run(until=lambda k: k.mode is Mode.HOLD)
+        if path == "joint_move":
+            rig.tick.command({"kind": "mode", "mode": "stow"})
+        else:
+            rig.tick._joint_hold(rig.t, rig.tick.step.estimate.q, "test")
+        rig.run(2)
+    bad = np.array(values)
+    rig.mutate = lambda meas, t: _with(meas, bad)
+    rig.run(1)  # Rig.run asserts the clamp
+    rig.mutate = None
+
+
+_RIGS: dict = {}
+
+
+def _with(meas, values):
+    meas.joints.q[:] = np.where(np.isfinite(values), np.clip(values, -1e6, 1e6), meas.joints.q)
+    meas.joints.qdot[:] = np.clip(np.nan_to_num(values, nan=1e3), -1e9, 1e9)
+    return meas
