@@ -445,8 +445,9 @@ payloads = st.one_of(
 
 def _check_accepted(kind: str, command: dict[str, Any], xyz: np.ndarray | None) -> None:
     if kind == "mode":
-        assert command == {"kind": "mode", "mode": command["mode"]}
-        assert command["mode"] in ("hold", "track", "stop")
+        extra = {"name": command["name"]} if command["mode"] == "posture" else {}
+        assert command == {"kind": "mode", "mode": command["mode"], **extra}
+        assert command["mode"] in ("hold", "track", "stop", "home", "stow", "posture")
         return
     assert command["kind"] == "target" and xyz is not None
     p, R, duration = np.array(command["p"]), np.array(command["R"]), command["duration"]

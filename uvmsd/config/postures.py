@@ -27,7 +27,7 @@ HOME = "home"
 
 def posture_issues(cfg: Any) -> Iterator[Issue]:
     """Problems of ``cfg.postures`` against the plant's joints (one :class:`Issue` each, at
-    ``postures.NAME`` or ``postures.NAME.i``)."""
+    ``postures.NAME`` or ``postures.NAME[i]``)."""
     links = cfg.manipulator.links
     margin = cfg.control.joint_position_margin
     for name, q in cfg.postures.items():

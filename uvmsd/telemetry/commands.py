@@ -58,7 +58,8 @@ class CommandGate:
 
         ``vehicle_xyz`` is the vehicle origin in NED (m) or None before the first state record.
         ``command`` is ``{"kind": "target", "p": [3], "R": [[3x3]], "duration": s}`` or
-        ``{"kind": "mode", "mode": "hold"|"track"|"stop"}``; ``id`` echoes the payload's ``id``.
+        ``{"kind": "mode", "mode": "hold"|"track"|"stop"|"home"|"stow"|"posture", "name"}``;
+        ``id`` echoes the payload's ``id``.
         Raises CommandRejected.
         """
         if kind not in ("target", "mode"):
@@ -72,6 +73,10 @@ class CommandGate:
             command = self._target(value, vehicle_xyz, command_id)
         else:
             command = {"kind": "mode", "mode": value["mode"]}
+            if value["mode"] == "posture":
+                if "name" not in value:
+                    raise CommandRejected("mode posture: expected a posture name", command_id)
+                command["name"] = value["name"]
         if now - self._last_accept < 1.0 / self.cfg.max_rate_hz:
             raise CommandRejected(
                 f"rate limited (at most {self.cfg.max_rate_hz:g} commands/s)", command_id
