@@ -264,6 +264,8 @@ class Observed:
     rejected: int = 0
     hub: dict[str, int] = field(default_factory=dict)  # counter increments in the window
     proxy: dict[str, int] = field(default_factory=dict)
+    q_dev_rad: float = math.nan  # HOLD after a reset: largest |q - q where the reset found it|
+    timeline: list[tuple[int, dict]] = field(default_factory=list)  # (log ns, event)
 
     @property
     def final_mode(self) -> str:
@@ -305,9 +307,10 @@ def observe(record_dir: Path, windows: list[tuple[str, int, int]], tau_max: np.n
             o = obs[i]
             if m.topic == "/state":
                 rows[i].append((m.log_time, d["mode"], d["flags"], d["ee_error"], ratio,
-                                d["compute_us"]))
+                                d["compute_us"], d["q"]))
             elif m.topic == "/events":
                 o.events[d.get("kind", "")] += 1
+                o.timeline.append((m.log_time, d))
                 if d.get("kind") == "fault":
                     o.faults.append(str(d.get("reason", "")))
             elif d.get("accepted"):
@@ -338,6 +341,12 @@ def observe(record_dir: Path, windows: list[tuple[str, int, int]], tau_max: np.n
         comp = comp[np.isfinite(comp)]
         if comp.size:
             o.compute_p99_us = float(np.percentile(comp, 99))
+        hold = np.flatnonzero(ctrl & (modes == 2))
+        after = hold[hold > int(np.max(np.flatnonzero(modes == 4)))] if np.any(modes == 4) \
+            else hold[:0]
+        if after.size:  # HOLD after a fault reset: how far the joints moved from there
+            q = np.array([[v if v is not None else math.nan for v in r[k][6]] for k in after])
+            o.q_dev_rad = float(np.nanmax(np.abs(q - q[0])))
         tail = np.array([x[0] for x in r]) > o.t1_ns - 250_000_000
         o.tail_degraded = bool(np.any(flags[tail] & _DEGRADED))
     return obs, run_ratio
@@ -389,8 +398,13 @@ def faults_safely(reason: str) -> Check:
 
 
 def recovers(o: Observed, base: Observed, counters: dict) -> list[str]:
-    """Back under control in HOLD after the operator's reset; no new fault."""
+    """Back under control in HOLD after the operator's reset (the joint hold where the reset
+    found the arm: within 0.05 rad of it, peak torque < 0.8 tau_max); no new fault."""
     out = []
+    if not o.q_dev_rad <= 0.05:
+        out.append(f"joints moved {o.q_dev_rad:.3f} rad from where the reset found them")
+    if not o.tau_ratio < 0.8:
+        out.append(f"peak torque {o.tau_ratio:.2f} tau_max >= 0.8")
     if o.final_mode != "HOLD":
         out.append(f"ends in {o.final_mode}, not HOLD")
     if o.faults:
@@ -398,6 +412,28 @@ def recovers(o: Observed, base: Observed, counters: dict) -> list[str]:
     if o.controlled < 100:
         out.append(f"only {o.controlled} controlled ticks")
     return out
+
+
+def homes(o: Observed, base: Observed, counters: dict) -> list[str]:
+    """The ``home`` command: a joint move that reaches home within its planned duration +
+    10 % (the ``joint_move`` event's ``duration_s`` to ``posture_reached``); no fault."""
+    out = []
+    start = [(ns, d) for ns, d in o.timeline if d.get("kind") == "joint_move"]
+    done = [ns for ns, d in o.timeline if d.get("kind") == "posture_reached"]
+    if o.faults:
+        out.append(f"faulted: {o.faults}")
+    if not start or not done:
+        return out + [f"no joint move to home reached (events {dict(o.events)})"]
+    took = (done[-1] - start[-1][0]) / 1e9
+    planned = float(start[-1][1].get("duration_s", math.nan))
+    if not took <= 1.1 * planned + 0.05:
+        out.append(f"home reached in {took:.2f} s > planned {planned:.2f} s + 10 %")
+    return out
+
+
+def no_saturation(o: Observed, base: Observed, counters: dict) -> list[str]:
+    """Peak torque < 0.8 tau_max."""
+    return [] if o.tau_ratio < 0.8 else [f"peak torque {o.tau_ratio:.2f} tau_max >= 0.8"]
 
 
 def degrades(required: bool, recovers: bool = True) -> Check:
@@ -470,6 +506,15 @@ def _then_reset(action: Callable[[FaultRig], Any]) -> Callable[[FaultRig], None]
     return start
 
 
+_RESET = ("fault reset to HOLD, the joint hold where the arm is (within 0.05 rad, peak torque "
+          "< 0.8 tau_max), no new fault")
+_HOME = "a joint move to home, reached within its planned duration + 10 %, no fault"
+
+
+def _home(rig: FaultRig) -> None:
+    rig.put("mode", {"mode": "home", "id": "home"})
+
+
 def can_phases(cfg: Any) -> list[Phase]:
     from sim.canhub import HubFaults
 
@@ -496,14 +541,15 @@ def can_phases(cfg: Any) -> list[Phase]:
               "the joints still answering, zero on the silent one)", 1.5, silent,
               all_of(faults_safely("joint state stale"), injected("hub", "fault_silenced"))),
         Phase("... node back, operator sends hold",
-              "the node re-acknowledges motor mode; fault reset to HOLD, no new fault", 3.0,
+              "the node re-acknowledges motor mode; " + _RESET, 3.0,
               _then_reset(_can(HubFaults())),
               all_of(recovers, counted("can", "motor_mode_lost"))),
         Phase("bus-off (1 s)", "bus-off counted; joints stale -> FAULT; safe action", 1.5,
               lambda rig: rig.hub.bus_off(1.0),
               all_of(faults_safely("joint state stale"), counted("can", "bus_off"))),
-        Phase("... bus back, operator sends hold", "fault reset to HOLD, no new fault", 4.0,
+        Phase("... bus back, operator sends hold", _RESET, 4.0,
               _then_reset(lambda rig: None), recovers),
+        Phase("... operator sends home", _HOME, 8.0, _home, homes),
     ]
 
 
@@ -539,8 +585,10 @@ def mavlink_phases(cfg: Any) -> list[Phase]:
         Phase(f"zenoh peer flooding commands ({FLOOD_HZ:g}/s for 3 s: garbage, nested, "
               "out of range, valid)",
               "validated and rate-limited (2/s), the rest rejected with a reason; the loop "
-              "keeps control, no fault", 3.5, lambda rig: rig.flood(3.0),
-              all_of(commands_gated(cfg.telemetry.commands.max_rate_hz), degrades(False))),
+              "keeps control, no fault, no saturation (peak torque < 0.8 tau_max)", 3.5,
+              lambda rig: rig.flood(3.0),
+              all_of(commands_gated(cfg.telemetry.commands.max_rate_hz), degrades(False),
+                     no_saturation)),
     ]
 
 
@@ -582,7 +630,7 @@ def restart_phases(cfg: Any) -> list[Phase]:
               lambda rig: rig.kill_sim(), faults_safely("joint state stale")),
         Phase("... sim-server restarted, operator sends hold",
               "nodes re-acknowledge motor mode, the autopilot's reboot is a vehicle reset; "
-              "fault reset to HOLD, no new fault", 5.0,
+              + _RESET, 5.0,
               _then_reset(lambda rig: rig.start_sim()),
               all_of(recovers, counted("can", "motor_mode_lost"),
                      counted("mavlink", "reboots"))),
@@ -590,8 +638,9 @@ def restart_phases(cfg: Any) -> list[Phase]:
               "the CAN driver reconnects; joints stale meanwhile -> FAULT; safe action", 2.0,
               lambda rig: rig.restart_hub(1.0),
               all_of(faults_safely("joint state stale"), counted("can", "reconnects"))),
-        Phase("... operator sends hold", "fault reset to HOLD, no new fault", 4.0,
+        Phase("... operator sends hold", _RESET, 4.0,
               _then_reset(lambda rig: None), recovers),
+        Phase("... operator sends home", _HOME, 8.0, _home, homes),
     ]
 
 
@@ -695,6 +744,14 @@ def observed_text(o: Observed) -> str:
                      f"{o.compute_p99_us:.0f} us")
     if o.events.get("vehicle_reset"):
         parts.append(f"{o.events['vehicle_reset']} vehicle reset(s)")
+    if math.isfinite(o.q_dev_rad):
+        parts.append(f"joints held within {o.q_dev_rad:.3f} rad of the reset")
+    moves = [d for _, d in o.timeline if d.get("kind") == "joint_move"]
+    done = [ns for ns, d in o.timeline if d.get("kind") == "posture_reached"]
+    if moves and done:
+        start = next(ns for ns, d in o.timeline if d is moves[-1])
+        parts.append(f"home reached in {(done[-1] - start) / 1e9:.2f} s (planned "
+                     f"{moves[-1].get('duration_s', math.nan):.2f} s)")
     injected = {k: v for k, v in {**o.hub, **o.proxy}.items()
                 if v and (k.startswith(("fault_", "bus_off_")) or k in (
                     "dropped", "duplicated", "reordered", "nan_messages", "frozen_dropped",

@@ -96,6 +96,11 @@ class MotionLimits(Section):
         0.3, gt=0, unit="rad", doc="a joint move whose joint error passes this stops into the "
         "joint hold"
     )
+    settle_s: float = param(
+        3.0, ge=0, unit="s", doc="after a joint move to a plan's start posture, hold the joints "
+        "at most this long until the arm (|qdot| < 0.05 rad/s) and the vehicle (|v| < 0.02 m/s, "
+        "|w| < 0.05 rad/s) are still, then start the plan"
+    )
     posture_tolerance: float = param(
         0.05, gt=0, unit="rad", doc="a plan starts without homing when every joint is this "
         "close to its start posture"

@@ -60,6 +60,13 @@ Plan = Callable[[float, np.ndarray, np.ndarray], Any]
 time ``t0`` from the tool pose ``(p0, R0)`` (NED): a mission, a scenario reference."""
 
 
+def _still(est: StateEstimate) -> bool:
+    """The arm and the vehicle at rest: |qdot| < 0.05 rad/s, |v| < 0.02 m/s, |w| < 0.05 rad/s."""
+    nu = est.nu
+    return (float(np.abs(est.qdot).max()) < 0.05 and float(nu[:3] @ nu[:3]) < 0.02**2
+            and float(nu[3:] @ nu[3:]) < 0.05**2)
+
+
 class DaemonTick:
     """Modes, watchdogs, reference, safety and metrics of the daemon (see the module doc).
 
@@ -398,6 +405,9 @@ class DaemonTick:
             if t < self.joint_path.end:
                 return
             est, data = self.step.estimate, self.step.data
+            if (self._then == "plan" and t < self.joint_path.end + self.loop.motion.settle_s
+                    and not _still(est)):
+                return  # the joints held at the posture until the arm and the vehicle settle
             then, self._then = self._then, ""
             self.events.append((t, "posture_reached", {"q": est.q.tolist()}))
             if then == "plan" and self.plan is not None:
