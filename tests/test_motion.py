@@ -359,3 +359,27 @@ def _with(meas, values):
     meas.joints.q[:] = np.where(np.isfinite(values), np.clip(values, -1e6, 1e6), meas.joints.q)
     meas.joints.qdot[:] = np.clip(np.nan_to_num(values, nan=1e3), -1e9, 1e9)
     return meas
+
+
+def test_the_tick_takes_a_new_target_over_from_the_present_motion(cfg, model):
+    """``cmd/target`` every 0.5 s with random reachable targets: the reference the controller
+    tracks stays continuous through the tick's own hand-over; no fault, no refusal."""
+    L = ToolLimits.of(cfg.loop.motion)
+    rig = Rig(cfg, model).run(until=lambda k: k.mode is Mode.HOLD)
+    k = rig.tick
+    rig.run(5)
+    rng = np.random.default_rng(7)
+    center, R0 = k.ref.p.copy(), k.ref.R.copy()
+    prev = None
+    for step in range(12):
+        k.command({"kind": "target", "p": (center + rng.uniform(-0.08, 0.08, 3)).tolist(),
+                   "R": (so3_exp(rng.uniform(-0.2, 0.2, 3)) @ R0).tolist(), "id": step})
+        for _ in range(250):
+            rig.run(1)
+            state = np.concatenate((k.ref.v, k.ref.a))
+            if prev is not None:
+                assert np.linalg.norm(state[:3] - prev[:3]) <= 1.42 * L.acceleration * DT
+                assert np.linalg.norm(state[3:] - prev[3:]) <= 1.01 * L.jerk * DT
+            prev = state
+    assert k.faults == 0 and k.refused_commands == 0 and k.aborted_moves == 0
+    assert k.ee_rms < 0.02 and rig.peak < 0.8
