@@ -586,7 +586,8 @@ class DaemonTick:
 
     def _start_plan(self, t: float, est: StateEstimate, data: ModelData) -> bool:
         """Start the plan: first a joint move to its start posture when the arm is away from
-        it, else the plan from the tool pose where it is. Refused (HOLD, ``plan_refused``)
+        it or moving (taken over from its present velocity), else the plan from the tool pose
+        where it is. Refused (HOLD, ``plan_refused``)
         only when that move cannot be made, or, without a start posture, when the arm is not
         clear of its limits (a plan is relative to the tool pose: from there it would run into
         them)."""
@@ -595,7 +596,7 @@ class DaemonTick:
             q1 = self.postures.get(name)
             near = q1 is not None and len(q1) == len(est.q) and float(
                 np.abs(q1 - est.q).max()) <= self.loop.motion.posture_tolerance
-            if not near:
+            if not (near and _still(est)):  # away, or still moving (a limp arm falling)
                 why = self._move_to_posture(t, est, name, "plan")
                 if why:
                     return self._refuse_plan(t, est.q, why)
