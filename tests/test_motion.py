@@ -383,3 +383,22 @@ def test_the_tick_takes_a_new_target_over_from_the_present_motion(cfg, model):
             prev = state
     assert k.faults == 0 and k.refused_commands == 0 and k.aborted_moves == 0
     assert k.ee_rms < 0.02 and rig.peak < 0.8
+
+
+def test_a_homing_move_outrun_by_a_falling_arm_is_tried_again(cfg, model):
+    """The daemon takes over an arm that is still falling: the first homing move may be
+    aborted; it is tried again from the joint hold once the arm is still, then the plan."""
+    mission = load_mission("demo")
+    plan = lambda t0, p0, R0: mission_trajectory(mission, t0, p0, R0, cfg.loop.motion)  # noqa: E731
+    def mutate(meas, t):  # the first homing move sees the arm 0.4 rad off for a few ticks
+        k = rig.tick
+        if k.motion == "joint_move" and k.aborted_moves == 0:
+            meas.joints.q[1] += 0.4
+        return meas
+
+    rig = Rig(cfg, model, q0=np.array(cfg.postures["home"]) + 0.3, plan=plan,
+              start_posture="home", mutate=mutate)
+    k = rig.tick
+    rig.run(until=lambda k: k.motion == "tool_move", limit=10000)
+    assert k.aborted_moves == 1 and k.refused_plans == 0 and k.faults == 0
+    assert _kinds(k).count("joint_move") == 2

@@ -54,6 +54,7 @@ from .step import ControlStep, finite
 
 REJOIN_M = 0.1  # m: a held vehicle position replaced by a fresh one this far off ...
 REJOIN_RAD = 0.1  # rad: ... or a held attitude: a vehicle reset (the reference re-anchored)
+HOMING_TRIES = 3  # joint moves to a plan's start posture before the plan is given up
 
 Plan = Callable[[float, np.ndarray, np.ndarray], Any]
 """``plan(t0, p0, R0)`` -> a trajectory with ``sample`` and ``end`` (s) starting at backend
@@ -113,6 +114,7 @@ class DaemonTick:
         self.joint_path: JointHold | JointMove = JointHold(np.zeros(n))
         self.jref = JointReference.zeros(n)
         self._then = ""  # what follows the joint move: "plan" or "hold"
+        self._retries = 0  # homing moves aborted in a row: retried from the joint hold
         self.hold_reason = ""
         self.joint_error = math.nan
         self.tau = np.zeros(n)
@@ -385,11 +387,15 @@ class DaemonTick:
         self.joint_error = err
         self.ref.p[:] = data.p_e
         self.ref.R[:] = data.R_e
-        self.ee_error = 0.0
+        self.ee_error = math.nan  # no tool reference under the joint law
         self._drift(est)
-        if err > self.loop.motion.abort_joint_error and isinstance(self.joint_path, JointMove):
-            self._abort(t, est.q, f"joint error {err:.2f} rad beyond "
-                        "loop.motion.abort_joint_error")
+        if self._then == "retry" and _still(est):  # a homing move aborted: once more
+            self._then = ""
+            self._start_plan(t, est, data)
+        elif err > self.loop.motion.abort_joint_error and isinstance(self.joint_path, JointMove):
+            j = int(np.argmax(np.abs(jr.q - est.q)))
+            self._abort(t, est.q, f"joint error {err:.2f} rad (joint {j}: {est.q[j]:.2f}, "
+                        f"reference {jr.q[j]:.2f}) beyond loop.motion.abort_joint_error")
         return True
 
     def _drift(self, est: StateEstimate) -> None:
@@ -545,9 +551,21 @@ class DaemonTick:
             self._go(Mode.HOLD, t, f"joint hold: {reason}")
 
     def _abort(self, t: float, q: np.ndarray, reason: str) -> None:
-        """A move tracked too badly: stop into the joint hold where the arm is."""
+        """A move tracked too badly: stop into the joint hold where the arm is. A homing move
+        (a plan waiting for it) is tried again from there once the arm is still, up to
+        ``HOMING_TRIES`` times: an arm falling as the daemon takes it over may outrun the
+        first one."""
         self.aborted_moves += 1
+        homing = self._then == "plan"
+        retry = homing and self._retries < HOMING_TRIES - 1
         self._joint_hold(t, q, f"move aborted: {reason}", "move_aborted")
+        if retry:
+            self._retries += 1
+            self._then = "retry"
+        elif homing:
+            self._retries = 0
+            self._refuse_plan(t, q, f"the joint move to {self.start_posture!r} was aborted "
+                              f"{HOMING_TRIES} times: {reason}")
 
     def _joint_start(self, est: StateEstimate) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Where a joint move starts: the joint reference when the joints are controlled (no
@@ -611,6 +629,7 @@ class DaemonTick:
         if why:
             self._joint_hold(t, q, why)
             return self._refuse_plan(t, q, f"{why} (control.joint_position_margin)")
+        self._retries = 0
         self._tool_hold(p, R)
         self.path = self.plan(t, p.copy(), R.copy())
         self.path_end = float(getattr(self.path, "end", math.inf))
