@@ -1,4 +1,4 @@
-# reach: the tool moves to a point 0.3 m away (a minimum-jerk move of 2 s) and holds it.
+# reach: the tool moves to a point 0.3 m away (a jerk-limited move of 2 s) and holds it.
 # Passive vehicle, no disturbance but the sensing noise: shows that the operational-space loop
 # converges on a floating base (the vehicle recoils as the arm moves) and settles on the target.
 purpose: tool step to a point 0.3 m away on a passive vehicle; convergence and settling
