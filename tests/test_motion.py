@@ -402,3 +402,29 @@ def test_a_homing_move_outrun_by_a_falling_arm_is_tried_again(cfg, model):
     rig.run(until=lambda k: k.motion == "tool_move", limit=10000)
     assert k.aborted_moves == 1 and k.refused_plans == 0 and k.faults == 0
     assert _kinds(k).count("joint_move") == 2
+
+
+def test_a_reset_that_finds_a_joint_beyond_its_limit_brings_it_back_gently(cfg, model):
+    """The simulated joints have no stops: an arm spinning under the safe action can end
+    beyond a limit; the reset moves it back inside (jerk-limited) instead of a torque step."""
+    stale = {"on": False}
+
+    def mutate(meas, t):
+        if stale["on"]:
+            meas.joints.stamp[1] = t - 1.0
+        return meas
+
+    q0 = np.array(cfg.postures["home"])
+    q0[3] = model.q_max[3] + 0.4  # forearm roll 0.4 rad past its limit
+    rig = Rig(cfg, model, q0=q0, mutate=mutate).run(until=lambda k: k.mode is Mode.HOLD)
+    k = rig.tick
+    stale["on"] = True
+    rig.run(until=lambda k: k.mode is Mode.FAULT)
+    stale["on"] = False
+    rig.run(5)
+    k.command({"kind": "mode", "mode": "hold"})
+    rig.run(1)
+    assert k.hold_kind == "joint" and k.motion == "joint_move"
+    rig.peak = 0.0
+    rig.run(3000)
+    assert k.step.estimate.q[3] <= model.q_max[3] + 0.01 and rig.peak < 0.8 and k.faults == 1

@@ -53,7 +53,11 @@ class JointHoldLaw:
         m, s = self.model, self.settings
         q, qdot = est.q, est.qdot
         u = qddot_d + self.K_q * (q_d - q) + self.D_q * (qdot_d - qdot)
-        lo, hi = joint_acceleration_bounds(q, qdot, m.q_min, m.q_max, m.qdot_max,
+        # a joint found beyond its limit (the sim has no stops; a limp arm spins) is taken
+        # as at the limit: it may not go further out, and the reference brings it back
+        # (the soft limits would otherwise demand the full joint speed back at once)
+        q_in = np.minimum(np.maximum(q, m.q_min), m.q_max)
+        lo, hi = joint_acceleration_bounds(q_in, qdot, m.q_min, m.q_max, m.qdot_max,
                                            s.joint_position_margin, s.joint_limit_time)
         u = np.minimum(np.maximum(u, lo), hi)
         v = qdot + s.friction_lookahead * u

@@ -22,6 +22,7 @@ posture the arm is away from is preceded by a joint move there (homing).
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections import deque
 from collections.abc import Callable
@@ -445,7 +446,13 @@ class DaemonTick:
         self.step.restart()
         if self._capture_joints:  # a fault reset: the joint hold where the arm lies
             self._capture_joints = False
+            m = self.model
+            inside = np.minimum(np.maximum(est.q, m.q_min), m.q_max)
             self._joint_hold(t, est.q, "fault reset")
+            if np.any(inside != est.q):  # beyond a limit: moved back inside, held there
+                with contextlib.suppress(MotionError):
+                    self.joint_path = JointMove(t, est.q, est.qdot, np.zeros(m.n), inside,
+                                                self.joint_limits)
             return
         if self.joints and isinstance(self.joint_path, JointMove):
             return  # a vehicle reset during a joint move: joint references do not move
