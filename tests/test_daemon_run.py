@@ -39,7 +39,9 @@ def _fast_cfg(cfg, **rt_changes):
 
 def test_daemon_runs_a_mission_in_real_time_and_summarises(cfg):
     lines: list[str] = []
-    d = Daemon(cfg, RunOptions(duration=0.8, mission="demo", telemetry=False, signals=False,
+    # 3 s: the arm, unpowered until the inputs are ready, is caught by a joint move to the
+    # mission's start posture first, then the mission flies
+    d = Daemon(cfg, RunOptions(duration=3.0, mission="demo", telemetry=False, signals=False,
                                status=lines.append, log=lines.append))
     t0 = time.monotonic()
     s = d.run()
@@ -50,7 +52,7 @@ def test_daemon_runs_a_mission_in_real_time_and_summarises(cfg):
     assert s["exit_code"] == 0 and s["error"] == "" and s["faults"] == 0
     assert s["mode"] == "TRACK" and s["final_mode"] == "STOPPING"
     assert s["stop_reason"] == "duration" and s["last_command_safe"]
-    assert s["ticks"] > 50 and wall >= 0.8  # real time, not lock-step
+    assert s["ticks"] > 50 and wall >= 3.0  # real time, not lock-step
     assert s["ee_rms_error_m"] < 0.05
     assert {r["step"] for r in s["realtime"]} >= {"mlockall", "gc_freeze"}
     assert any("TRACK" in line for line in lines)  # status line and mode events

@@ -56,6 +56,7 @@ from .step import ControlStep, finite
 REJOIN_M = 0.1  # m: a held vehicle position replaced by a fresh one this far off ...
 REJOIN_RAD = 0.1  # rad: ... or a held attitude: a vehicle reset (the reference re-anchored)
 HOMING_TRIES = 3  # joint moves to a plan's start posture before the plan is given up
+MOVING = 0.2  # rad/s: a joint this fast as a plan starts is falling (homed first)
 
 Plan = Callable[[float, np.ndarray, np.ndarray], Any]
 """``plan(t0, p0, R0)`` -> a trajectory with ``sample`` and ``end`` (s) starting at backend
@@ -621,7 +622,8 @@ class DaemonTick:
             q1 = self.postures.get(name)
             near = q1 is not None and len(q1) == len(est.q) and float(
                 np.abs(q1 - est.q).max()) <= self.loop.motion.posture_tolerance
-            if not (near and _still(est)):  # away, or still moving (a limp arm falling)
+            moving = float(np.abs(est.qdot).max()) >= MOVING  # a limp arm still falling
+            if not near or moving:
                 why = self._move_to_posture(t, est, name, "plan")
                 if why:
                     return self._refuse_plan(t, est.q, why)
