@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from sim.backend import SimBackend, SimOptions, passive_equilibrium
-from uvmsd.backend import JointMeasurement, Measurements, VehicleMeasurement
+from tests.test_daemon import _copy
 from uvmsd.cli import DEFAULT_CONFIG
 from uvmsd.config import load_config
 from uvmsd.config.postures import postures
@@ -196,16 +196,6 @@ class Rig:
                 return self
         assert until is None, "condition never met"
         return self
-
-
-def _copy(m: Measurements) -> Measurements:
-    v, j = m.vehicle, m.joints
-    return Measurements(
-        m.t,
-        VehicleMeasurement(v.eta.copy(), v.nu.copy(), v.attitude_stamp, v.position_stamp,
-                           v.resets),
-        JointMeasurement(j.q.copy(), j.qdot.copy(), j.tau.copy(), j.stamp.copy()),
-    )
 
 
 def _kinds(k):
