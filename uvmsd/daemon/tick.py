@@ -56,7 +56,7 @@ from .step import ControlStep, finite
 REJOIN_M = 0.1  # m: a held vehicle position replaced by a fresh one this far off ...
 REJOIN_RAD = 0.1  # rad: ... or a held attitude: a vehicle reset (the reference re-anchored)
 HOMING_TRIES = 3  # joint moves to a plan's start posture before the plan is given up
-MOVING = 0.2  # rad/s: a joint this fast as a plan starts is falling (homed first)
+MOVING = 0.05  # rad/s: a joint this fast as a plan starts is falling (caught by the joint move)
 
 Plan = Callable[[float, np.ndarray, np.ndarray], Any]
 """``plan(t0, p0, R0)`` -> a trajectory with ``sample`` and ``end`` (s) starting at backend
