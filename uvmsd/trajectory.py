@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from ruckig import InputParameter, Result, Ruckig, Synchronization
+from ruckig import InputParameter, Result, Ruckig, RuckigError, Synchronization
 from ruckig import Trajectory as _Profile
 
 from .control.linalg import so3_exp, so3_log
@@ -69,8 +69,9 @@ def plan(p0, v0, a0, p1, v_max, a_max, j_max, minimum_duration: float = 0.0) -> 
     profile = _Profile(dofs)
     try:
         result = _generator(dofs).calculate(inp, profile)
-    except RuntimeError as e:  # ruckig throws on inputs it cannot take
-        raise MotionError(str(e)) from None
+    except (RuckigError, RuntimeError, ValueError) as e:  # inputs it cannot take; a result
+        raise MotionError(str(e).strip().splitlines()[0] if str(e).strip() else "ruckig error"
+                          ) from None  # code the binding does not know (-101) is a ValueError
     if result not in _OK:
         raise MotionError(f"ruckig: {result.name}")
     return profile
