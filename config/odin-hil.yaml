@@ -229,7 +229,7 @@ loop:
     joint_jerk: 5.0               # rad/s^3 per joint (default 5.0)
     abort_error: 0.1              # m: a tool move this far off stops into the joint hold (default 0.1)
     abort_joint_error: 0.3        # rad: the same for a joint move (default 0.3)
-  joint_hold: {stiffness: 64.0, damping: 16.0}   # 1/s^2, 1/s: PD through the linearized arm (critical)
+  joint_hold: {stiffness: 25.0, damping: 10.0}   # 1/s^2, 1/s: PD through the linearized arm (critical)
 
 # -------------------------------------------------------------------------------- postures
 # Named arm postures (rad, one per link, inside each joint's limits by at least

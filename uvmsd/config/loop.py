@@ -114,8 +114,8 @@ class JointHoldConfig(Section):
     vehicle's reaction fed forward. Used where a tool hold is unsafe (near a joint limit or a
     singularity, after a fault reset, after an aborted move) and for joint moves."""
 
-    stiffness: float = param(64.0, gt=0, unit="1/s^2", doc="K_q of q_ddot = K_q e + D_q e_dot")
-    damping: float = param(16.0, gt=0, unit="1/s", doc="D_q (critical: 2 sqrt(K_q))")
+    stiffness: float = param(25.0, gt=0, unit="1/s^2", doc="K_q of q_ddot = K_q e + D_q e_dot")
+    damping: float = param(10.0, gt=0, unit="1/s", doc="D_q (critical: 2 sqrt(K_q))")
     min_sigma: float = param(
         0.02, ge=0, doc="the arm is clear of a singularity when the smallest singular value of "
         "the tool Jacobian's arm columns is above this (m or rad per rad)"
