@@ -1,5 +1,5 @@
 """`uvmsd bench faults`: fault injection against the HIL loopback, each fault's expected
-behaviour checked against what the daemon did (the README faults table).
+behaviour checked against what the daemon did (the faults table of docs/faults.md).
 
 A *run* is one session of the real daemon (``uvmsd run -c <temp HIL config> --mission demo
 --record DIR --json``: hardware backend, telemetry on zenoh loopback with shore commands on)
@@ -47,7 +47,7 @@ from .procs import daemon_summary, free_port, read_event, spawn, spawn_daemon, s
 from .soak import check_record, write_soak_config
 
 NAME = "faults"
-HELP = "fault injection against the HIL loopback: expected vs observed behaviour (README table)"
+HELP = "fault injection against the HIL loopback: expected vs observed behaviour (docs/faults.md table)"
 
 SETTLE_S = 0.5  # s between clearing a fault and the next phase's window
 TRACK_TIMEOUT_S = 60.0  # s for the daemon to start tracking its mission
@@ -758,7 +758,7 @@ def observed_text(o: Observed) -> str:
 
 
 def table(results: list[dict[str, Any]]) -> str:
-    """The README faults table (markdown) of ``results``."""
+    """The faults table (markdown, docs/faults.md) of ``results``."""
     lines = ["| fault tried | expected | observed | as expected |", "|---|---|---|---|"]
     for r in results:
         for row in r["rows"]:
@@ -806,7 +806,7 @@ def add_arguments(parser: Any) -> None:
                         help="run only these (repeatable; default all)")
     parser.add_argument("--joint-timeout-ticks", type=int,
                         help="override loop.watchdog.joint_timeout_ticks of the config")
-    parser.add_argument("--readme", type=Path, help="write the table into this README")
+    parser.add_argument("--readme", type=Path, help="write the table between the faults markers of this file (docs/faults.md)")
     parser.add_argument("--whole-log", action="store_true",
                         help=f"replay all of {TLOG} (316 s) instead of its 15 s with the most "
                         "BAD_DATA")
