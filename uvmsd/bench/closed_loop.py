@@ -1,7 +1,8 @@
 """`uvmsd bench closed-loop`: every scenario x controller in lock-step with the simulated ODIN,
 a vehicle-prediction comparison on `wave`, and an active-damping gain sweep on `arm-swing`.
 
-Writes a markdown table (optionally into docs/closed-loop.md between the ``closed-loop`` markers) and
+Writes a markdown table (optionally into docs/closed-loop.md between the ``closed-loop``
+markers) and
 PNG plots (tool error, vehicle drift, joint torques) when matplotlib is installed.
 """
 
@@ -151,7 +152,8 @@ def _plot(path: Path, name: str, traces: dict[str, Trace]) -> None:
 def add_arguments(parser: Any) -> None:
     parser.add_argument("--results", default="results", help="folder for the PNG plots")
     parser.add_argument("--duration", type=float, help="seconds per run (default: scenario's)")
-    parser.add_argument("--readme", help="write the table between the closed-loop markers of this file (docs/closed-loop.md)")
+    parser.add_argument("--readme", help="write the table between the closed-loop markers of "
+                        "this file (docs/closed-loop.md)")
 
 
 def main(args: Any, cfg: Any) -> int:

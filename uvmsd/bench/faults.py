@@ -47,7 +47,8 @@ from .procs import daemon_summary, free_port, read_event, spawn, spawn_daemon, s
 from .soak import check_record, write_soak_config
 
 NAME = "faults"
-HELP = "fault injection against the HIL loopback: expected vs observed behaviour (docs/faults.md table)"
+HELP = ("fault injection against the HIL loopback: expected vs observed behaviour "
+        "(docs/faults.md table)")
 
 SETTLE_S = 0.5  # s between clearing a fault and the next phase's window
 TRACK_TIMEOUT_S = 60.0  # s for the daemon to start tracking its mission
@@ -806,7 +807,9 @@ def add_arguments(parser: Any) -> None:
                         help="run only these (repeatable; default all)")
     parser.add_argument("--joint-timeout-ticks", type=int,
                         help="override loop.watchdog.joint_timeout_ticks of the config")
-    parser.add_argument("--readme", type=Path, help="write the table between the faults markers of this file (docs/faults.md)")
+    parser.add_argument("--readme", type=Path,
+                        help="write the table between the faults markers of this file "
+                        "(docs/faults.md)")
     parser.add_argument("--whole-log", action="store_true",
                         help=f"replay all of {TLOG} (316 s) instead of its 15 s with the most "
                         "BAD_DATA")
