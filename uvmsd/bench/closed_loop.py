@@ -2,8 +2,7 @@
 a vehicle-prediction comparison on `wave`, and an active-damping gain sweep on `arm-swing`.
 
 Writes a markdown table (optionally into docs/closed-loop.md between the ``closed-loop``
-markers) and
-PNG plots (tool error, vehicle drift, joint torques) when matplotlib is installed.
+markers) and PNG plots (tool error, vehicle drift, joint torques) when matplotlib is installed.
 """
 
 from __future__ import annotations
