@@ -1,17 +1,24 @@
-# Two commands do all the set-up on a fresh machine with Python >= 3.10 and make:
+# Two commands do all the set-up on a fresh machine with Python >= 3.10, make and a C++17
+# compiler (Debian/Ubuntu/Raspberry Pi OS: sudo apt-get install g++):
 #   make run   - the main job: the daemon on the simulated ODIN in real time (Ctrl-C stops it)
 #   make test  - lint and the whole test suite
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
+# [build-system].requires of pyproject.toml (tests/test_build.py keeps them equal): installed
+# into the venv so that the editable install builds without isolation and can rebuild the
+# compiled core (cpp/) in build/ when it changes
+BUILD_REQUIRES := "scikit-build-core>=0.11,<2" "nanobind>=2.9,<4" "libpinocchio>=4.1,<4.2" \
+                  "cmeel-eigen>=3.4,<3.5"
 
 .PHONY: run test lint bench clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml CMakeLists.txt $(wildcard cpp/*.cpp cpp/*.hpp)
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m pip install --quiet $(BUILD_REQUIRES)
+	$(BIN)/python -m pip install --quiet --no-build-isolation -e '.[test]'
 	touch $(STAMP)
 
 run: $(STAMP)

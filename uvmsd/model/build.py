@@ -6,6 +6,10 @@ distal DH row. Hydrodynamics is kept beside it as stacked per-body arrays (added
 each centre of buoyancy) that :mod:`uvmsd.model.dynamics` applies through body Jacobians.
 Buoyancy is a second Pinocchio model of the same tree whose bodies carry mass ``-rho V`` at their
 centres of buoyancy, so that its generalized gravity is the buoyancy term of ``g`` (Eq. 39).
+
+The per-tick numerics run in the compiled core (:mod:`uvmsd.model._core`, ``cpp/``), which gets
+the same tree as arrays (joint placements, inertias, the tool and CB frames): it rebuilds the
+Pinocchio models in C++ from Pinocchio's headers, so nothing binary is shared with ``pin``.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import numpy as np
 import pinocchio as pin
 
 from ..errors import ModelError
+from . import _core
 from .kinematics import dh_tail, rot_z
 from .spatial import motion_transform
 
@@ -41,7 +46,6 @@ class UvmsModel:
     link_frames: tuple[int, ...]
     hydro_frames: tuple[int, ...]
     hydro_added_mass: np.ndarray  # (N, 6, 6) at each CB, body axes
-    hydro_added_mass_blockdiag: np.ndarray  # (6N, 6N)
     hydro_linear_damping: np.ndarray  # (6N,) stacked per body
     hydro_quadratic_damping: np.ndarray  # (6N,)
     vehicle_cb_jacobian: np.ndarray  # (6, nv) constant local Jacobian of the vehicle's CB
@@ -51,6 +55,7 @@ class UvmsModel:
     q_max: np.ndarray
     qdot_max: np.ndarray
     tau_max: np.ndarray
+    core: _core.Model  # the compiled model (same tree, hydrodynamics and current)
 
     @property
     def nv(self) -> int:
@@ -154,9 +159,9 @@ def build_model(plant: Any) -> UvmsModel:
     N = len(hydro_frames)
     current = np.array(plant.environment.current, float).reshape(3)
     added_arr = np.array(added).reshape(N, 6, 6)
-    blockdiag = np.zeros((6 * N, 6 * N))
-    for k in range(N):
-        blockdiag[6 * k : 6 * k + 6, 6 * k : 6 * k + 6] = added_arr[k]
+    lin_arr, quad_arr = np.array(lin).reshape(N, 6), np.array(quad).reshape(N, 6)
+    tool_frame = rigid.getFrameId("tool")
+    core = _compiled(plant, rigid, buoyancy, tool_frame, hydro_frames, added_arr, lin_arr, quad_arr)
 
     def limits(attr: str) -> np.ndarray:
         return np.array([float(getattr(link.joint, attr)) for link in links])
@@ -166,13 +171,12 @@ def build_model(plant: Any) -> UvmsModel:
         n=n,
         rigid=rigid,
         buoyancy=buoyancy,
-        tool_frame=rigid.getFrameId("tool"),
+        tool_frame=tool_frame,
         link_frames=link_frames,
         hydro_frames=tuple(hydro_frames),
         hydro_added_mass=added_arr,
-        hydro_added_mass_blockdiag=blockdiag,
-        hydro_linear_damping=np.array(lin).reshape(6 * N),
-        hydro_quadratic_damping=np.array(quad).reshape(6 * N),
+        hydro_linear_damping=lin_arr.reshape(6 * N),
+        hydro_quadratic_damping=quad_arr.reshape(6 * N),
         vehicle_cb_jacobian=vehicle_cb_jacobian,
         current=current,
         has_current=bool(np.any(current != 0.0)),
@@ -180,4 +184,51 @@ def build_model(plant: Any) -> UvmsModel:
         q_max=limits("max"),
         qdot_max=limits("max_velocity"),
         tau_max=limits("max_torque"),
+        core=core,
+    )
+
+
+def _inertias(model: pin.Model) -> np.ndarray:
+    """``(njoints - 1, 13)``: mass, centre, 3x3 inertia about the centre, in each joint frame."""
+    rows = []
+    for inertia in list(model.inertias)[1:]:
+        rows.append([inertia.mass, *inertia.lever, *np.asarray(inertia.inertia).ravel()])
+    return np.array(rows, float)
+
+
+def _compiled(
+    plant: Any,
+    rigid: pin.Model,
+    buoyancy: pin.Model,
+    tool_frame: int,
+    hydro_frames: list[int],
+    added_mass: np.ndarray,
+    linear_damping: np.ndarray,
+    quadratic_damping: np.ndarray,
+) -> _core.Model:
+    """The compiled model of the same tree; the vehicle's CB frame (``-1`` in
+    ``hydro_frames``) is the free-flyer joint with the CB offset."""
+    joints, placements = [], []
+    for frame in hydro_frames:
+        if frame < 0:
+            cb = np.asarray(plant.vehicle.center_of_buoyancy, float)
+            joints.append(1)
+            placements.append(pin.SE3(np.eye(3), cb).homogeneous)
+        else:
+            joints.append(rigid.frames[frame].parentJoint)
+            placements.append(rigid.frames[frame].placement.homogeneous)
+    tool = rigid.frames[tool_frame]
+    return _core.Model(
+        gravity=float(plant.environment.gravity),
+        placements=np.array([X.homogeneous for X in list(rigid.jointPlacements)[1:]]),
+        rigid_inertias=_inertias(rigid),
+        buoyancy_inertias=_inertias(buoyancy),
+        tool_joint=int(tool.parentJoint),
+        tool_placement=np.array(tool.placement.homogeneous),
+        hydro_joints=np.array(joints, np.int32),
+        hydro_placements=np.array(placements, float).reshape(-1, 4, 4),
+        added_mass=np.ascontiguousarray(added_mass),
+        linear_damping=np.ascontiguousarray(linear_damping),
+        quadratic_damping=np.ascontiguousarray(quadratic_damping),
+        current=np.array(plant.environment.current, float).reshape(3),
     )

@@ -2,8 +2,8 @@
 
 A twist is ``v = [v_lin; omega]`` and a wrench ``f = [force; moment]``. The operators follow
 Featherstone's ``crm``/``crf`` re-ordered for that convention; ``skew`` is the paper's ``S(a)``
-(Eq. 5). The ``*_stack`` variants work on ``(N, 6)`` arrays of N bodies at once: at these sizes
-Python call overhead dominates, so the hot path builds all bodies' operators with one matmul.
+(Eq. 5). The hot path does this algebra in the compiled core (``cpp/model.cpp``); these serve
+the named terms of :mod:`uvmsd.model.terms` and the tests.
 """
 
 from __future__ import annotations
@@ -60,26 +60,6 @@ def crf_bar(f: np.ndarray) -> np.ndarray:
     out[3:, :3] = -s1
     out[3:, 3:] = -s2
     return out
-
-
-def _bilinear(op) -> np.ndarray:
-    # G[6 j + k, i] = op(e_j)[i, k], so that op(v) m = (v outer m).ravel() @ G
-    eye = np.eye(6)
-    return np.stack([op(eye[j]).T for j in range(6)]).reshape(36, 6)
-
-
-_CRM_BILINEAR = _bilinear(crm)
-_CRF_BILINEAR = _bilinear(crf)
-
-
-def crm_rows(V: np.ndarray, M: np.ndarray) -> np.ndarray:
-    """Row-wise ``crm(V[k]) M[k]`` for ``(N, 6)`` stacks, as one outer product and one matmul."""
-    return (V[:, :, None] * M[:, None, :]).reshape(-1, 36) @ _CRM_BILINEAR
-
-
-def crf_rows(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Row-wise ``crf(V[k]) F[k]`` for ``(N, 6)`` stacks, as one outer product and one matmul."""
-    return (V[:, :, None] * F[:, None, :]).reshape(-1, 36) @ _CRF_BILINEAR
 
 
 def motion_transform(R: np.ndarray, p: np.ndarray) -> np.ndarray:

@@ -29,8 +29,7 @@ def damped_pinv(A: np.ndarray, damping: float = 1e-3) -> np.ndarray:
 
 def tool_offset(data: ModelData) -> np.ndarray:
     """``p_1``: the tool point relative to the body origin, in body axes, m (Eq. 2)."""
-    oMb = data.pin.oMi[1]
-    return oMb.rotation.T @ (data.p_e - oMb.translation)
+    return data.R_B.T @ (data.p_e - data.p_B)
 
 
 def J_1(p_1: np.ndarray) -> np.ndarray:
@@ -44,7 +43,7 @@ def J_1(p_1: np.ndarray) -> np.ndarray:
 def J_m_prime(data: ModelData) -> np.ndarray:
     """``J_m' = [B_R_0 J_m1; B_R_0 J_m2]`` (Eq. 2): tool twist relative to the vehicle due to
     ``qdot``, in body axes (6 x n)."""
-    Rt = data.pin.oMi[1].rotation.T
+    Rt = data.R_B.T
     out = np.empty((6, data.J_e.shape[1] - 6))
     out[:3] = Rt @ data.J_e[:3, 6:]
     out[3:] = Rt @ data.J_e[3:, 6:]
@@ -53,7 +52,7 @@ def J_m_prime(data: ModelData) -> np.ndarray:
 
 def J_e_composed(data: ModelData) -> np.ndarray:
     """Eq. 8 with angular velocity: ``J_e = blockdiag(R, R) [J_1 | J_m']`` (6 x (6+n))."""
-    R = data.pin.oMi[1].rotation
+    R = data.R_B
     J = np.hstack([J_1(tool_offset(data)), J_m_prime(data)])
     J[:3] = R @ J[:3]
     J[3:] = R @ J[3:]
@@ -76,7 +75,7 @@ def J_pinv(eta: np.ndarray, data: ModelData, damping: float = 1e-3) -> np.ndarra
     inverts Eq. 1, the arm part removes the vehicle-induced tool twist and inverts ``J_m'``.
     """
     n = data.J_e.shape[1] - 6
-    R = data.pin.oMi[1].rotation
+    R = data.R_B
     Jm_pinv = damped_pinv(J_m_prime(data), damping)
     left = np.zeros((6 + n, 12))
     left[:6, :6] = np.eye(6)
