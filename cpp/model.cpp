@@ -33,6 +33,7 @@ struct Rigid {
   pin::Model rigid;
   pin::Model buoyancy;
   std::vector<pin::SE3> cb;  // the CB placement of each hydrodynamic body
+  std::vector<int> columns;  // the number of leading columns of its Jacobian that can be non-zero
   pin::SE3 tool;
 };
 
@@ -145,9 +146,12 @@ void assemble(const Model &model, Data &d, const VectorRef &q, const VectorRef &
                       (b.linear_damping + b.quadratic_damping.cwiseProduct(v_r.cwiseAbs()))
                           .cwiseProduct(v_r);
     d.W_hydro.row(k) = w.transpose();
-    h.noalias() += d.work6.transpose() * w;
-    d.work6 = b.added_mass * d.J_hydro.middleRows<6>(6 * k);
-    M.noalias() += d.J_hydro.middleRows<6>(6 * k).transpose() * d.work6;
+    // only the columns of the joints that support body k are non-zero (a chain: the first nc)
+    const int nc = model.rigid->columns[k];
+    const auto J = d.J_hydro.middleRows<6>(6 * k).leftCols(nc);
+    h.head(nc).noalias() += J.transpose() * w;
+    d.work6.leftCols(nc).noalias() = b.added_mass * J;
+    M.topLeftCorner(nc, nc).noalias() += J.transpose() * d.work6.leftCols(nc);
   }
   // mirror the upper triangle last: exactly symmetric
   M.triangularView<Eigen::StrictlyLower>() = M.transpose();
@@ -200,13 +204,16 @@ Model::Model(double gravity, const std::vector<Matrix4> &placements,
       nv(int(placements.size()) + 5),
       nq(int(placements.size()) + 6),
       rigid(new Rigid{tree(gravity, placements, rigid_inertias),
-                      tree(gravity, placements, buoyancy_inertias), {}, se3(tool_placement_)}),
+                      tree(gravity, placements, buoyancy_inertias), {}, {}, se3(tool_placement_)}),
       tool_joint(tool_joint_),
       tool_placement(tool_placement_),
       bodies(std::move(bodies_)),
       current(current_),
       has_current(!current_.isZero(0.0)) {
-  for (const HydroBody &b : bodies) rigid->cb.push_back(se3(b.placement));
+  for (const HydroBody &b : bodies) {
+    rigid->cb.push_back(se3(b.placement));
+    rigid->columns.push_back(rigid->rigid.idx_vs[b.joint] + rigid->rigid.nvs[b.joint]);
+  }
 }
 
 Model::~Model() = default;

@@ -26,9 +26,10 @@ Verlet with the end-of-step acceleration evaluated at ``mu_{k+1/2} + dt/2 a_k`` 
 on the harder state; the linear extrapolation below cut that by ~4x, and made the drift on
 the brisk state negligible. Semi-implicit Euler was not kept (first order).
 
-``verlet`` (default) is velocity Verlet in the quasi-velocities on the manifold, one dynamics
-evaluation per step, reusing the previous steps' accelerations: the end-of-step acceleration
-is evaluated at ``mu_{k+1}`` predicted with ``a`` extrapolated linearly (second order):
+``verlet`` (default) runs in the compiled core (``cpp/plant.cpp``, state and working memory
+there; ``qpin`` and ``mu`` are views of it): velocity Verlet in the quasi-velocities on the
+manifold, one dynamics evaluation per step, reusing the previous steps' accelerations: the
+end-of-step acceleration is evaluated at ``mu_{k+1}`` predicted with ``a`` extrapolated linearly (second order):
 
     mu_{k+1/2} = mu_k + dt/2 a_k
     q_{k+1}    = q_k (+) dt mu_{k+1/2}                  (pin.integrate: exp on SE(3) x R^n)
@@ -53,11 +54,11 @@ import pinocchio as pin
 from uvmsd.model import (
     ModelData,
     UvmsModel,
+    _core,
     configuration,
     eta_of,
     evaluate,
     forward_dynamics,
-    solve_M,
 )
 
 from .actuators import JointFriction
@@ -104,16 +105,41 @@ class Plant:
         self.dt = float(dt)
         self.integrator = integrator
         self.friction = friction
-        self._dyn = ModelData(model)  # the integrator's (M, h and the factorization of M + K)
+        n = model.n
+        f = friction
+        self._core = _core.Plant(
+            model.core,
+            self.dt,
+            np.zeros(n) if f is None else np.broadcast_to(f.viscous, n).astype(float),
+            np.zeros(n) if f is None else np.broadcast_to(f.coulomb, n).astype(float),
+            1.0 if f is None else float(f.smoothing_velocity),
+            f is not None,
+        )
+        self._dyn = ModelData(model)  # rk4's and accelerations()'s
         self._data = ModelData(model)  # for the metrics only (tool pose, energy)
         self.t = 0.0
-        self.qpin = configuration(np.zeros(6), np.zeros(model.n))
-        self.mu = np.zeros(model.nv)
+        self.qpin = configuration(np.zeros(6), np.zeros(n))
         self._tau = np.zeros(model.nv)
-        self._a: np.ndarray | None = None
-        self._a_prev = np.zeros(model.nv)
-        self._a_tau = np.zeros(model.nv)
-        self._K = np.zeros(model.n)
+
+    @property
+    def qpin(self) -> np.ndarray:
+        """Pinocchio configuration ``[x y z qx qy qz qw q]`` (a view of the core's state)."""
+        return self._core.q
+
+    @qpin.setter
+    def qpin(self, value: np.ndarray) -> None:
+        self._core.q[:] = value
+        self._core.reset()
+
+    @property
+    def mu(self) -> np.ndarray:
+        """``mu = [nu; qdot]`` (a view of the core's state)."""
+        return self._core.mu
+
+    @mu.setter
+    def mu(self, value: np.ndarray) -> None:
+        self._core.mu[:] = value
+        self._core.reset()
 
     # ------------------------------------------------------------------ state
 
@@ -128,13 +154,13 @@ class Plant:
         """Set the state: ``eta`` (NED, Euler ZYX), ``q`` (rad), optional ``nu``, ``qdot``."""
         n = self.model.n
         self.qpin = configuration(np.asarray(eta, float), np.asarray(q, float).reshape(n))
-        self.mu = np.zeros(self.model.nv)
+        mu = np.zeros(self.model.nv)
         if nu is not None:
-            self.mu[:6] = nu
+            mu[:6] = nu
         if qdot is not None:
-            self.mu[6:] = qdot
+            mu[6:] = qdot
+        self.mu = mu
         self.t = float(t)
-        self._a = None
 
     @property
     def eta(self) -> np.ndarray:
@@ -183,7 +209,8 @@ class Plant:
         tau_v: np.ndarray | None = None,
         tau_ext: np.ndarray | None = None,
     ) -> None:
-        """Advance by ``dt`` with the inputs held over the step (real-time; ``None`` = zero)."""
+        """Advance by ``dt`` with the inputs held over the step (real-time; ``None`` = zero).
+        Non-finite inputs leave the state as it was (``verlet``)."""
         tau = self._tau
         tau[:] = 0.0
         if tau_m is not None:
@@ -193,22 +220,10 @@ class Plant:
         if tau_ext is not None:
             tau[:6] += tau_ext
         if self.integrator == "verlet":
-            self._verlet(tau)
+            self._core.step(tau)
         else:
             self._rk4(tau)
         self.t += self.dt
-
-    def _forces(self, mu: np.ndarray, tau: np.ndarray, implicit: bool) -> tuple[np.ndarray, ...]:
-        """Generalized force with joint friction at ``mu`` and the implicit diagonal ``K``."""
-        if self.friction is None:
-            return tau, None
-        torque, slope = self.friction.torque(mu[6:])
-        f = tau.copy()
-        f[6:] -= torque
-        if not implicit:
-            return f, None
-        self._K[:] = self.dt * slope  # backward Euler over the step: L-stable
-        return f, self._K
 
     def accelerations(
         self, qpin: np.ndarray, mu: np.ndarray, tau: np.ndarray, K: np.ndarray | None = None
@@ -217,36 +232,16 @@ class Plant:
         (:func:`uvmsd.model.forward_dynamics`; ``K`` the implicit joint diagonal). Real-time."""
         return forward_dynamics(self.model, self._dyn, qpin, mu, tau, K)
 
-    def _resolve(self, f: np.ndarray) -> np.ndarray:
-        """``(M + K)^-1 f`` with the factorization of the last :meth:`accelerations` call."""
-        return solve_M(self.model, self._dyn, f)
-
-    def _verlet(self, tau: np.ndarray) -> None:
-        dt = self.dt
-        if self._a is None:
-            f, K = self._forces(self.mu, tau, True)
-            self._a = self.accelerations(self.qpin, self.mu, f, K)
-            self._a_prev = self._a.copy()
-        elif (tau != self._a_tau).any():
-            delta = self._resolve(tau - self._a_tau)
-            self._a += delta
-            self._a_prev += delta
-        self._a_tau[:] = tau
-        a = self._a
-        mu_half = self.mu + 0.5 * dt * a
-        self.qpin = pin.integrate(self.model.rigid, self.qpin, dt * mu_half)
-        f, K = self._forces(mu_half, tau, True)
-        # predicted mu_{k+1}: the acceleration extrapolated linearly from the last two steps
-        a_next = self.accelerations(self.qpin, mu_half + dt * a - 0.5 * dt * self._a_prev, f, K)
-        self.mu = mu_half + 0.5 * dt * a_next
-        self._a_prev, self._a = a, a_next
-
     def _rk4(self, tau: np.ndarray) -> None:
+        """Classical RK4 with the stages on the manifold (the reference; friction explicit)."""
         dt, rigid = self.dt, self.model.rigid
-        q0, mu0 = self.qpin, self.mu
+        q0, mu0 = self.qpin.copy(), self.mu.copy()
 
         def f(q: np.ndarray, mu: np.ndarray) -> np.ndarray:
-            return self.accelerations(q, mu, self._forces(mu, tau, False)[0])
+            force = tau.copy()
+            if self.friction is not None:
+                force[6:] -= self.friction.torque(mu[6:])[0]
+            return self.accelerations(q, mu, force)
 
         k1 = f(q0, mu0)
         mu2 = mu0 + 0.5 * dt * k1
@@ -257,4 +252,3 @@ class Plant:
         k4 = f(pin.integrate(rigid, q0, dt * mu3), mu4)
         self.qpin = pin.integrate(rigid, q0, dt / 6.0 * (mu0 + 2.0 * mu2 + 2.0 * mu3 + mu4))
         self.mu = mu0 + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        self._a = None

@@ -33,7 +33,7 @@ def measure(model: UvmsModel, calls: int, seed: int = 0) -> dict[str, Any]:
     """Median/p99 of :func:`evaluate` and of the bare-Pinocchio baseline, in microseconds."""
     data = ModelData(model)
     qpin, mu = _random_state(model, np.random.default_rng(seed))
-    rigid, pd, tool = model.rigid, data.pin, model.tool_frame
+    rigid, pd, tool = model.rigid, model.rigid.createData(), model.tool_frame
 
     def full() -> None:
         evaluate(model, data, qpin, mu)

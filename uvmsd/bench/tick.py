@@ -1,0 +1,110 @@
+"""`uvmsd bench tick`: the cost of one control tick and of one plant step, in a closed loop.
+
+One tick is :class:`~uvmsd.daemon.step.ControlStep` (estimate the vehicle -> evaluate the model
+once -> the slow task every k-th tick -> the fast task), the tick the daemon and `uvmsd sim`
+run, on the config's controller settings with ``two_time_scale`` and the 6-D pose task. It
+runs lock-step against the simulated ODIN on a scenario (default ``wave``: the vehicle shaken,
+the arm holding the tool), so the state, the slow ticks and the saturations are those of a real
+run; each tick and each plant step (:meth:`sim.plant.Plant.step`, 1 kHz) is timed on its own.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any
+
+import numpy as np
+
+from ..backend import Command
+from ..closedloop import scenario_plant, scenario_settings, sim_options
+from ..control.types import ToolReference
+from ..daemon.step import ControlStep
+from ..model import ModelData, build_model, configuration, evaluate
+from ..scenario import load_scenario, trajectory
+from .timing import stats
+
+NAME = "tick"
+HELP = "one control tick (estimate + evaluate + slow/fast control) and one plant step"
+
+
+def run(cfg: Any, scenario_name: str = "wave", seconds: float = 10.0) -> dict[str, Any]:
+    """Time every tick and plant step of ``seconds`` of ``scenario_name`` (lock-step)."""
+    from sim.backend import SimBackend, passive_equilibrium
+
+    scenario = load_scenario(scenario_name)
+    model = build_model(scenario_plant(cfg, scenario))
+    settings = dataclasses.replace(
+        scenario_settings(cfg, scenario), controller="two_time_scale", task="pose"
+    )
+    q0 = np.array(scenario.initial.q, float) if scenario.initial.q else np.zeros(model.n)
+    eta0 = np.array(scenario.initial.eta, float)
+    if scenario.initial.equilibrium:
+        eta0 = passive_equilibrium(model, q0, eta0)
+    backend = SimBackend(model, sim_options(scenario, 1000.0), eta0, q0)
+    step = ControlStep(model, settings)
+    data = evaluate(model, ModelData(model), configuration(eta0, q0), np.zeros(model.nv))
+    path = trajectory(scenario.reference, data.p_e.copy(), data.R_e.copy())
+    ref = path.sample(0.0, ToolReference())
+
+    clock = time.perf_counter_ns
+    plant_ns: list[int] = []
+    plant = backend.plant
+    plant_step = plant.step
+
+    def timed_step(*args: Any, **kwargs: Any) -> None:
+        t0 = clock()
+        plant_step(*args, **kwargs)
+        plant_ns.append(clock() - t0)
+
+    plant.step = timed_step  # type: ignore[method-assign]
+    dt = 1.0 / cfg.loop.fast_rate_hz
+    slow_every = cfg.loop.slow_every
+    ticks = int(round(seconds / dt))
+    tick_ns = np.empty(ticks)
+    with backend:
+        for i in range(ticks):
+            t = i * dt
+            meas = backend.read(t, dt)
+            path.sample(t, ref)
+            t0 = clock()
+            out = step(t, meas, ref, slow=i % slow_every == 0)
+            tick_ns[i] = clock() - t0
+            backend.write(t, dt, Command(out.tau_m, out.tau_v))
+    warm = min(100, ticks // 10)  # the first ticks warm caches and reset the controller
+    tick, plant_stats = stats(tick_ns[warm:] / 1e3), stats(np.asarray(plant_ns[2 * warm :]) / 1e3)
+    return {
+        "tick_median_us": tick["median_us"],
+        "tick_p99_us": tick["p99_us"],
+        "plant_step_median_us": plant_stats["median_us"],
+        "plant_step_p99_us": plant_stats["p99_us"],
+        "ticks": ticks - warm,
+        "plant_steps": len(plant_ns) - 2 * warm,
+        "scenario": scenario.name,
+        "controller": settings.controller,
+        "task": settings.task,
+        "fast_rate_hz": cfg.loop.fast_rate_hz,
+        "faults": step.law.fault_count,
+    }
+
+
+def add_arguments(parser: Any) -> None:
+    parser.add_argument("--scenario", default="wave", help="scenario to run (default wave)")
+    parser.add_argument("--seconds", type=float, default=10.0, help="simulated seconds")
+
+
+def main(args: Any, cfg: Any) -> int:
+    """Print the figures (a line, or one JSON object)."""
+    import json
+
+    result = run(cfg, args.scenario, args.seconds)
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    print(
+        f"tick ({result['controller']}, {result['task']}, {result['scenario']}): median "
+        f"{result['tick_median_us']} µs, p99 {result['tick_p99_us']} µs over {result['ticks']} "
+        f"ticks; plant step median {result['plant_step_median_us']} µs, p99 "
+        f"{result['plant_step_p99_us']} µs"
+    )
+    return 0
