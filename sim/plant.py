@@ -29,7 +29,8 @@ the brisk state negligible. Semi-implicit Euler was not kept (first order).
 ``verlet`` (default) runs in the compiled core (``cpp/plant.cpp``, state and working memory
 there; ``qpin`` and ``mu`` are views of it): velocity Verlet in the quasi-velocities on the
 manifold, one dynamics evaluation per step, reusing the previous steps' accelerations: the
-end-of-step acceleration is evaluated at ``mu_{k+1}`` predicted with ``a`` extrapolated linearly (second order):
+end-of-step acceleration is evaluated at ``mu_{k+1}`` predicted with ``a`` extrapolated
+linearly (second order):
 
     mu_{k+1/2} = mu_k + dt/2 a_k
     q_{k+1}    = q_k (+) dt mu_{k+1/2}                  (pin.integrate: exp on SE(3) x R^n)
