@@ -20,9 +20,8 @@
 
 #include "pinocchio/multibody.hpp"
 #include "pinocchio/algorithm/cholesky.hpp"
-#include "pinocchio/algorithm/crba.hpp"
+#include "pinocchio/algorithm/compute-all-terms.hpp"
 #include "pinocchio/algorithm/frames.hpp"
-#include "pinocchio/algorithm/jacobian.hpp"
 #include "pinocchio/algorithm/rnea.hpp"
 
 namespace uvms {
@@ -100,24 +99,23 @@ void fill_nan(Data &d) {
   d.factored = false;
 }
 
-// M, h, g and the CB Jacobians (Eq. 25); leaves the rigid data's kinematics (oMi, v, a_gf).
+// M, h, g and the CB Jacobians (Eq. 25); leaves the rigid data's kinematics (oMi, v, a).
 void assemble(const Model &model, Data &d, const VectorRef &q, const VectorRef &mu) {
   const pin::Model &rigid = model.rigid->rigid;
   pin::Data &pd = d.rigid->rigid;
   const int nv = model.nv;
   d.q = q;
-  pin::computeJointJacobians(rigid, pd, q);  // forward kinematics, world joint Jacobians
-  pin::crba(rigid, pd, q, pin::Convention::LOCAL);  // upper triangle of M_RB
-  // g_RB before the bias pass: computeGeneralizedGravity overwrites a_gf
-  d.g = pin::computeGeneralizedGravity(rigid, pd, q);
+  // one pass: forward kinematics (oMi), world joint Jacobians, the upper triangle of M_RB,
+  // C_RB mu + g_RB (nle), g_RB, and per joint the twist v[i] and the acceleration a[i] at
+  // mu_dot = 0 (the bias J_dot mu of the joint frame)
+  pin::computeAllTerms(rigid, pd, q, mu);
+  d.g = pd.g;
   d.g += pin::computeGeneralizedGravity(model.rigid->buoyancy, d.rigid->buoyancy, q);
-  pin::nonLinearEffects(rigid, pd, q, mu);  // C_RB mu + g_RB; v[i], a_gf[i] per joint
 
   auto M = d.Mh.leftCols(nv);
   auto h = d.Mh.col(nv);
   M = pd.M;
   h = pd.nle + (d.g - pd.g);  // + g_buoyancy
-  const pin::Motion gravity = rigid.gravity;
 
   const pin::SE3 &oMb = pd.oMi[1];
   d.R_B = oMb.rotation();
@@ -131,9 +129,9 @@ void assemble(const Model &model, Data &d, const VectorRef &q, const VectorRef &
     d.work6.setZero();
     pin::getFrameJacobian(rigid, pd, b.joint, X, pin::LOCAL, d.work6);
     d.J_hydro.middleRows<6>(6 * k) = d.work6;
-    // the CB frame's twist and its bias acceleration J_dot mu (a_gf holds -gravity, moved)
+    // the CB frame's twist and its bias acceleration J_dot mu
     const Vector6 v = X.actInv(pd.v[b.joint]).toVector();
-    const Vector6 a = X.actInv(pd.a_gf[b.joint] + pd.oMi[b.joint].actInv(gravity)).toVector();
+    const Vector6 a = X.actInv(pd.a[b.joint]).toVector();
     Vector6 u = Vector6::Zero();
     if (model.has_current)
       u.head<3>() = (pd.oMi[b.joint].rotation() * X.rotation()).transpose() *
@@ -150,8 +148,10 @@ void assemble(const Model &model, Data &d, const VectorRef &q, const VectorRef &
     const int nc = model.rigid->columns[k];
     const auto J = d.J_hydro.middleRows<6>(6 * k).leftCols(nc);
     h.head(nc).noalias() += J.transpose() * w;
-    d.work6.leftCols(nc).noalias() = b.added_mass * J;
-    M.topLeftCorner(nc, nc).noalias() += J.transpose() * d.work6.leftCols(nc);
+    // lazy (coefficient-based) products: at these sizes Eigen's blocked GEMM costs more in
+    // set-up than in arithmetic
+    d.work6.leftCols(nc).noalias() = b.added_mass.lazyProduct(J);
+    M.topLeftCorner(nc, nc).noalias() += J.transpose().lazyProduct(d.work6.leftCols(nc));
   }
   // mirror the upper triangle last: exactly symmetric
   M.triangularView<Eigen::StrictlyLower>() = M.transpose();
@@ -171,7 +171,7 @@ void tool(const Model &model, Data &d) {
   pin::getFrameJacobian(rigid, pd, j, X, pin::LOCAL_WORLD_ALIGNED, d.work6);
   d.J_e = d.work6;
   const pin::Motion v = X.actInv(pd.v[j]);
-  const pin::Motion a = X.actInv(pd.a_gf[j] + pd.oMi[j].actInv(rigid.gravity));
+  const pin::Motion a = X.actInv(pd.a[j]);
   d.Jdot_mu_e.head<3>() = oMe.rotation() * (a.linear() + v.angular().cross(v.linear()));
   d.Jdot_mu_e.tail<3>() = oMe.rotation() * a.angular();
 }
@@ -182,10 +182,10 @@ bool partition(const Model &model, Data &d) {
   const int n = model.n;
   Eigen::LLT<Matrix6> llt(d.Mh.topLeftCorner<6, 6>());
   if (llt.info() != Eigen::Success) return false;
-  d.M11_inv = d.Mh.block(0, 6, 6, n + 1);  // [M12 | h1]
-  llt.solveInPlace(d.M11_inv);
+  const Matrix6 M11_inv = llt.solve(Matrix6::Identity());
+  d.M11_inv.noalias() = M11_inv.lazyProduct(d.Mh.block(0, 6, 6, n + 1));  // M11^-1 [M12 | h1]
   d.star = d.Mh.block(6, 6, n, n + 1);
-  d.star.noalias() -= d.Mh.block(0, 6, 6, n).transpose() * d.M11_inv;
+  d.star.noalias() -= d.Mh.block(0, 6, 6, n).transpose().lazyProduct(d.M11_inv);
   return true;
 }
 

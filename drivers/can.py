@@ -40,6 +40,9 @@ from typing import Any
 
 import can
 import numpy as np
+from can.interfaces.socketcand.socketcand import (
+    convert_can_message_to_ascii_message as socketcand_ascii,
+)
 
 from uvmsd.errors import ConfigError, DriverError
 
@@ -396,12 +399,24 @@ class BusLink:
     def send(self, msg: can.Message) -> bool:
         """Send ``msg`` now (real-time): False, never an exception, when the link is down or
         the send fails (which takes the link down)."""
+        return self.send_many((msg,))
+
+    def send_many(self, msgs: Sequence[can.Message]) -> bool:
+        """Send ``msgs`` now, in order (real-time): to a socketcand server in ONE TCP write
+        (python-can's client makes a write and a setsockopt per frame), else frame by frame.
+        False, never an exception, when the link is down or a send fails (which takes the
+        link down)."""
         with self._lock:
             if not self.ok:
                 return False
             bus = self.bus
             try:
-                bus.send(msg, timeout=0.0)
+                batch = getattr(bus, "_tcp_send", None)
+                if batch is not None and len(msgs) > 1:
+                    batch("".join(map(socketcand_ascii, msgs)))
+                else:
+                    for msg in msgs:
+                        bus.send(msg, timeout=0.0)
                 return True
             except (can.CanError, OSError, ValueError) as e:
                 # without its traceback: no frame cycle left for a disabled gc to collect
@@ -589,6 +604,7 @@ class CanJoints:
             can.Message(arbitration_id=j.node_id, is_extended_id=False, data=bytes(8))
             for j in joints
         ]
+        self._batches: list[list[can.Message]] = [[] for _ in can_cfg.buses]  # per tick
         self.counters = {
             "commands": 0, "replies": 0, "send_errors": 0, "error_frames": 0, "bus_off": 0,
             "short_frames": 0, "unknown_ids": 0, "unknown_nodes": 0, "foreign_commands": 0,
@@ -696,6 +712,7 @@ class CanJoints:
                  if not moving[i] and now - self._enter_sent[i] >= ENTER_RETRY_S]
         if retry and self.active:
             ok &= self._enter_motor_mode(retry)
+        batches = self._batches
         for i in range(self.n):
             if not moving[i]:
                 # no torque to a joint that has not acknowledged motor mode: a node replies to
@@ -704,15 +721,22 @@ class CanJoints:
             msg = self._msgs[i]
             msg.data = bytearray(encode_command(self.ranges[i], 0.0, 0.0, 0.0, 0.0,
                                                 float(tau[i])))
-            ok &= self._send(self._bus_of[i], msg)
+            batches[self._bus_of[i]].append(msg)
+        for bus_index, batch in enumerate(batches):  # one write per bus for all its frames
+            if batch:
+                ok &= self._send_many(bus_index, batch)
+                batch.clear()
         self._sent[moving] = now
         self.counters["commands"] += int(moving.sum())
         return ok
 
     def _send(self, bus_index: int, msg: can.Message) -> bool:
-        if self._links and self._links[bus_index].send(msg):
+        return self._send_many(bus_index, (msg,))
+
+    def _send_many(self, bus_index: int, msgs: Sequence[can.Message]) -> bool:
+        if self._links and self._links[bus_index].send_many(msgs):
             return True
-        self.counters["send_errors"] += 1
+        self.counters["send_errors"] += len(msgs)
         return False
 
     def copy_state(self, q: np.ndarray, qdot: np.ndarray, tau: np.ndarray,

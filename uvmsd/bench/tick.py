@@ -5,7 +5,9 @@ once -> the slow task every k-th tick -> the fast task), the tick the daemon and
 run, on the config's controller settings with ``two_time_scale`` and the 6-D pose task. It
 runs lock-step against the simulated ODIN on a scenario (default ``wave``: the vehicle shaken,
 the arm holding the tool), so the state, the slow ticks and the saturations are those of a real
-run; each tick and each plant step (:meth:`sim.plant.Plant.step`, 1 kHz) is timed on its own.
+run; each tick and each plant step (:meth:`sim.plant.Plant.step`, 1 kHz) is timed on its own,
+in wall time (the figures of the contract) and in the thread's CPU time (``*_cpu_*``: what the
+tick costs when the machine is shared and the thread is preempted mid-tick).
 """
 
 from __future__ import annotations
@@ -47,7 +49,7 @@ def run(cfg: Any, scenario_name: str = "wave", seconds: float = 10.0) -> dict[st
     path = trajectory(scenario.reference, data.p_e.copy(), data.R_e.copy())
     ref = path.sample(0.0, ToolReference())
 
-    clock = time.perf_counter_ns
+    clock, cpu = time.perf_counter_ns, time.thread_time_ns
     plant_ns: list[int] = []
     plant = backend.plant
     plant_step = plant.step
@@ -61,21 +63,24 @@ def run(cfg: Any, scenario_name: str = "wave", seconds: float = 10.0) -> dict[st
     dt = 1.0 / cfg.loop.fast_rate_hz
     slow_every = cfg.loop.slow_every
     ticks = int(round(seconds / dt))
-    tick_ns = np.empty(ticks)
+    tick_ns, tick_cpu_ns = np.empty(ticks), np.empty(ticks)
     with backend:
         for i in range(ticks):
             t = i * dt
             meas = backend.read(t, dt)
             path.sample(t, ref)
-            t0 = clock()
+            c0, t0 = cpu(), clock()
             out = step(t, meas, ref, slow=i % slow_every == 0)
-            tick_ns[i] = clock() - t0
+            tick_ns[i], tick_cpu_ns[i] = clock() - t0, cpu() - c0
             backend.write(t, dt, Command(out.tau_m, out.tau_v))
     warm = min(100, ticks // 10)  # the first ticks warm caches and reset the controller
     tick, plant_stats = stats(tick_ns[warm:] / 1e3), stats(np.asarray(plant_ns[2 * warm :]) / 1e3)
+    tick_cpu = stats(tick_cpu_ns[warm:] / 1e3)
     return {
         "tick_median_us": tick["median_us"],
         "tick_p99_us": tick["p99_us"],
+        "tick_cpu_median_us": tick_cpu["median_us"],
+        "tick_cpu_p99_us": tick_cpu["p99_us"],
         "plant_step_median_us": plant_stats["median_us"],
         "plant_step_p99_us": plant_stats["p99_us"],
         "ticks": ticks - warm,
@@ -101,10 +106,11 @@ def main(args: Any, cfg: Any) -> int:
     if args.json:
         print(json.dumps(result))
         return 0
+    r = result
     print(
-        f"tick ({result['controller']}, {result['task']}, {result['scenario']}): median "
-        f"{result['tick_median_us']} µs, p99 {result['tick_p99_us']} µs over {result['ticks']} "
-        f"ticks; plant step median {result['plant_step_median_us']} µs, p99 "
-        f"{result['plant_step_p99_us']} µs"
+        f"tick ({r['controller']}, {r['task']}, {r['scenario']}): median {r['tick_median_us']} "
+        f"µs, p99 {r['tick_p99_us']} µs over {r['ticks']} ticks (CPU time median "
+        f"{r['tick_cpu_median_us']} µs, p99 {r['tick_cpu_p99_us']} µs); plant step median "
+        f"{r['plant_step_median_us']} µs, p99 {r['plant_step_p99_us']} µs"
     )
     return 0
