@@ -33,13 +33,16 @@ struct Rigid {
   pin::Model buoyancy;
   std::vector<pin::SE3> cb;  // the CB placement of each hydrodynamic body
   std::vector<int> columns;  // the number of leading columns of its Jacobian that can be non-zero
+  std::vector<Matrix6> added;  // per joint: sum of X_k^T M_A,k X_k of its bodies (joint frame)
   pin::SE3 tool;
 };
 
 struct RigidData {
-  explicit RigidData(const Rigid &r) : rigid(r.rigid), buoyancy(r.buoyancy) {}
+  explicit RigidData(const Rigid &r)
+      : rigid(r.rigid), buoyancy(r.buoyancy), composite(r.added.size(), Matrix6::Zero()) {}
   pin::Data rigid;
   pin::Data buoyancy;
+  std::vector<Matrix6> composite;  // per joint: the composite added mass of its subtree
 };
 
 namespace {
@@ -99,6 +102,38 @@ void fill_nan(Data &d) {
   d.factored = false;
 }
 
+// M += sum_k J_k^T M_A,k J_k by the composite-inertia recursion (Featherstone's CRBA with the
+// general symmetric 6x6 added masses, summed per joint frame at construction): C_i = A_i +
+// X^T C_{i+1} X (X the motion transform from frame i to frame i+1), M[l, i] = S_l^T X_{i<-l}^T
+// C_i S_i on the upper triangle. O(n) 6x6 products instead of one (6+n)^2 product per body.
+void added_mass_matrix(const Model &model, Data &d) {
+  const pin::Model &rigid = model.rigid->rigid;
+  const pin::Data &pd = d.rigid->rigid;
+  auto M = d.Mh.leftCols(model.nv);
+  const int nj = rigid.njoints;  // the universe, the free-flyer, n revolute-z joints
+  auto &C = d.rigid->composite;
+  for (int i = nj - 1; i >= 1; --i) {
+    C[i] = model.rigid->added[i];
+    if (i + 1 < nj) {
+      const Matrix6 X = pd.liMi[i + 1].toActionMatrixInverse();
+      C[i].noalias() += X.transpose() * C[i + 1] * X;
+    }
+  }
+  M.topLeftCorner<6, 6>() += C[1];  // S = I for the free-flyer (body axes)
+  for (int i = nj - 1; i >= 2; --i) {
+    const int c = rigid.idx_vs[i];
+    pin::Force F(Vector6(C[i].col(5)));  // C_i S_i, S = rotation about z
+    M(c, c) += F.angular()[2];
+    for (int l = i; l >= 2; --l) {  // the same force in the parent's frame, read there
+      F = pd.liMi[l].act(F);
+      if (l - 1 >= 2)
+        M(rigid.idx_vs[l - 1], c) += F.angular()[2];
+      else
+        M.block<6, 1>(0, c) += F.toVector();
+    }
+  }
+}
+
 // M, h, g and the CB Jacobians (Eq. 25); leaves the rigid data's kinematics (oMi, v, a).
 void assemble(const Model &model, Data &d, const VectorRef &q, const VectorRef &mu) {
   const pin::Model &rigid = model.rigid->rigid;
@@ -146,13 +181,9 @@ void assemble(const Model &model, Data &d, const VectorRef &q, const VectorRef &
     d.W_hydro.row(k) = w.transpose();
     // only the columns of the joints that support body k are non-zero (a chain: the first nc)
     const int nc = model.rigid->columns[k];
-    const auto J = d.J_hydro.middleRows<6>(6 * k).leftCols(nc);
-    h.head(nc).noalias() += J.transpose() * w;
-    // lazy (coefficient-based) products: at these sizes Eigen's blocked GEMM costs more in
-    // set-up than in arithmetic
-    d.work6.leftCols(nc).noalias() = b.added_mass.lazyProduct(J);
-    M.topLeftCorner(nc, nc).noalias() += J.transpose().lazyProduct(d.work6.leftCols(nc));
+    h.head(nc).noalias() += d.J_hydro.middleRows<6>(6 * k).leftCols(nc).transpose() * w;
   }
+  added_mass_matrix(model, d);
   // mirror the upper triangle last: exactly symmetric
   M.triangularView<Eigen::StrictlyLower>() = M.transpose();
   d.factored = false;
@@ -204,15 +235,19 @@ Model::Model(double gravity, const std::vector<Matrix4> &placements,
       nv(int(placements.size()) + 5),
       nq(int(placements.size()) + 6),
       rigid(new Rigid{tree(gravity, placements, rigid_inertias),
-                      tree(gravity, placements, buoyancy_inertias), {}, {}, se3(tool_placement_)}),
+                      tree(gravity, placements, buoyancy_inertias), {}, {}, {}, se3(tool_placement_)}),
       tool_joint(tool_joint_),
       tool_placement(tool_placement_),
       bodies(std::move(bodies_)),
       current(current_),
       has_current(!current_.isZero(0.0)) {
+  rigid->added.assign(rigid->rigid.njoints, Matrix6::Zero());
   for (const HydroBody &b : bodies) {
-    rigid->cb.push_back(se3(b.placement));
+    const pin::SE3 X = se3(b.placement);
+    rigid->cb.push_back(X);
     rigid->columns.push_back(rigid->rigid.idx_vs[b.joint] + rigid->rigid.nvs[b.joint]);
+    const Matrix6 T = X.toActionMatrixInverse();  // joint-frame twist -> CB-frame twist
+    rigid->added[b.joint] += T.transpose() * b.added_mass * T;
   }
 }
 
