@@ -154,8 +154,10 @@ NB_MODULE(_core, m) {
                    "mu = [nu; qdot] (a view).")
       .def_prop_ro("data", [](uvms::Plant &p) -> uvms::Data & { return p.data; },
                    nb::rv_policy::reference_internal)
-      .def("step", [](uvms::Plant &p, const In &tau) { return p.step(vec(tau)); }, "tau"_a,
-           "Advance by dt with tau ([tau_v + tau_ext; tau_m]) held; False on non-finite tau "
-           "(state kept) or non-finite dynamics.")
+      .def("step", [](uvms::Plant &p, const In &tau_m, const In &tau_v, const In &tau_ext) {
+        return p.step(vec(tau_m), vec(tau_v), vec(tau_ext)); }, "tau_m"_a, "tau_v"_a, "tau_ext"_a,
+           "Advance by dt with the joint torques tau_m (n), the vehicle wrench tau_v and the "
+           "external wrench tau_ext (6 each) held; False on non-finite or missized input (state "
+           "kept) or non-finite dynamics.")
       .def("reset", &uvms::Plant::reset, "Forget the accelerations after the state was set.");
 }

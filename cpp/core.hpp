@@ -103,7 +103,10 @@ struct Plant {
   Plant(const Model &model, double dt, const Vector &viscous, const Vector &coulomb,
         double smoothing_velocity, bool friction);
 
-  // Advance by dt with tau (nv: [tau_v + tau_ext; tau_m]) held over the step.
+  // Advance by dt with the joint torques tau_m (n), the vehicle wrench tau_v and an external
+  // wrench tau_ext (6 each, body axes) held over the step.
+  bool step(const VectorRef &tau_m, const VectorRef &tau_v, const VectorRef &tau_ext);
+  // The same with tau = [tau_v + tau_ext; tau_m] (nv).
   bool step(const VectorRef &tau);
   void reset();  // forget the accelerations (after the state was set)
 
@@ -111,7 +114,7 @@ struct Plant {
   Data data;
   double dt;
   Vector q, mu;  // the state
-  Vector a, a_prev, a_tau, f, K, work, mu_half, q_next, tanh_;
+  Vector a, a_prev, a_tau, f, K, work, mu_half, q_next, tanh_, tau_in;
   Vector viscous, coulomb;
   double smoothing_velocity;
   bool friction;

@@ -30,6 +30,7 @@ Plant::Plant(const Model &model_, double dt_, const Vector &viscous_, const Vect
       mu_half(Vector::Zero(model_.nv)),
       q_next(Vector::Zero(model_.nq)),
       tanh_(Vector::Zero(model_.n)),
+      tau_in(Vector::Zero(model_.nv)),
       viscous(viscous_),
       coulomb(coulomb_),
       smoothing_velocity(smoothing_velocity_),
@@ -48,6 +49,13 @@ void Plant::forces(const VectorRef &mu_at, const VectorRef &tau) {
   th = (qdot / smoothing_velocity).tanh();
   f.tail(n).array() -= viscous.array() * qdot + coulomb.array() * th;
   K = dt * (viscous.array() + coulomb.array() / smoothing_velocity * (1.0 - th * th)).matrix();
+}
+
+bool Plant::step(const VectorRef &tau_m, const VectorRef &tau_v, const VectorRef &tau_ext) {
+  if (tau_m.size() != model.n || tau_v.size() != 6 || tau_ext.size() != 6) return false;
+  tau_in.head<6>() = tau_v + tau_ext;
+  tau_in.tail(model.n) = tau_m;
+  return step(tau_in);
 }
 
 bool Plant::step(const VectorRef &tau) {

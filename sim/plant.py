@@ -21,6 +21,9 @@ verlet     1             1.8e-6                      1.7e-4                     
 rk4        4             8.4e-12                     (not needed)               151
 =========  ============  ==========================  =========================  ==============
 
+(us/step of the Python implementation then; the compiled ``verlet`` gives the same trajectory
+to 1e-16 and costs 11-15 us per step with friction, `uvmsd bench tick`, docs/compiled-core.md.)
+
 (*) |nu| ~ 0.2 m/s and 0.3 rad/s, |qdot| ~ 0.5 rad/s (the test's state). Plain velocity
 Verlet with the end-of-step acceleration evaluated at ``mu_{k+1/2} + dt/2 a_k`` drifted 6e-4
 on the harder state; the linear extrapolation below cut that by ~4x, and made the drift on
@@ -121,6 +124,7 @@ class Plant:
         self.t = 0.0
         self.qpin = configuration(np.zeros(6), np.zeros(n))
         self._tau = np.zeros(model.nv)
+        self._zero6, self._zero_n = np.zeros(6), np.zeros(n)
 
     @property
     def qpin(self) -> np.ndarray:
@@ -212,17 +216,22 @@ class Plant:
     ) -> None:
         """Advance by ``dt`` with the inputs held over the step (real-time; ``None`` = zero).
         Non-finite inputs leave the state as it was (``verlet``)."""
-        tau = self._tau
-        tau[:] = 0.0
-        if tau_m is not None:
-            tau[6:] = tau_m
-        if tau_v is not None:
-            tau[:6] += tau_v
-        if tau_ext is not None:
-            tau[:6] += tau_ext
         if self.integrator == "verlet":
-            self._core.step(tau)
+            zero6, zero_n = self._zero6, self._zero_n
+            self._core.step(
+                zero_n if tau_m is None else tau_m,
+                zero6 if tau_v is None else tau_v,
+                zero6 if tau_ext is None else tau_ext,
+            )
         else:
+            tau = self._tau
+            tau[:] = 0.0
+            if tau_m is not None:
+                tau[6:] = tau_m
+            if tau_v is not None:
+                tau[:6] += tau_v
+            if tau_ext is not None:
+                tau[:6] += tau_ext
             self._rk4(tau)
         self.t += self.dt
 

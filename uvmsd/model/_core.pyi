@@ -120,9 +120,9 @@ class Plant:
     @property
     def data(self) -> Data: ...
 
-    def step(self, tau: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu', writable=False)]) -> bool:
+    def step(self, tau_m: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu', writable=False)], tau_v: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu', writable=False)], tau_ext: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu', writable=False)]) -> bool:
         """
-        Advance by dt with tau ([tau_v + tau_ext; tau_m]) held; False on non-finite tau (state kept) or non-finite dynamics.
+        Advance by dt with the joint torques tau_m (n), the vehicle wrench tau_v and the external wrench tau_ext (6 each) held; False on non-finite or missized input (state kept) or non-finite dynamics.
         """
 
     def reset(self) -> None:
