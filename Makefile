@@ -18,6 +18,8 @@ $(STAMP): pyproject.toml CMakeLists.txt $(wildcard cpp/*.cpp cpp/*.hpp)
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet $(BUILD_REQUIRES)
+	command -v cmake >/dev/null || $(BIN)/python -m pip install --quiet "cmake>=3.18,<5"
+	command -v ninja >/dev/null || $(BIN)/python -m pip install --quiet "ninja>=1.10"
 	$(BIN)/python -m pip install --quiet --no-build-isolation -e '.[test]'
 	touch $(STAMP)
 
