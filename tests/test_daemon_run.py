@@ -60,16 +60,25 @@ def test_daemon_runs_a_mission_in_real_time_and_summarises(cfg):
 
 
 def test_control_thread_error_still_writes_the_safe_action(cfg):
+    """The abort path writes the configured safe action exactly: with ``damping``, ``-K qdot``
+    (clipped) at the last measured ``qdot``, which the last reads before the failure set to
+    known velocities so that it differs from zero torque."""
+    assert cfg.loop.safe_action == "damping" and cfg.loop.safe_damping > 0
     d = Daemon(_fast_cfg(cfg, priority=0), RunOptions(duration=5.0, telemetry=False,
                                                       signals=False))
     backend, writes, calls = d.backend, [], [0]
     read, write = backend.read, backend.write
+    qdot = np.array([0.3, -0.2, 0.1, -0.4, 0.5, -30.0])  # the last one beyond the clip
 
     def failing_read(t, dt):
         calls[0] += 1
         if calls[0] > 40:
             raise RuntimeError("driver died")
-        return read(t, dt)
+        meas = read(t, dt)
+        if calls[0] > 35:
+            meas = dataclasses.replace(meas, joints=dataclasses.replace(meas.joints,
+                                                                        qdot=qdot.copy()))
+        return meas
 
     def spy_write(t, dt, cmd):
         writes.append(cmd.tau_m.copy())
@@ -78,10 +87,10 @@ def test_control_thread_error_still_writes_the_safe_action(cfg):
     backend.read, backend.write = failing_read, spy_write
     s = d.run()
     assert s["exit_code"] == 1 and "driver died" in s["error"]
-    qdot = backend.actuators.qdot
     tau_max = d.model.tau_max
-    assert np.allclose(writes[-1], np.clip(-cfg.loop.safe_damping * qdot, -tau_max, tau_max),
-                       atol=1e-6) or np.all(writes[-1] == 0)
+    expected = np.clip(-cfg.loop.safe_damping * qdot, -tau_max, tau_max)
+    assert expected[5] == -tau_max[5] * np.sign(qdot[5])
+    np.testing.assert_array_equal(writes[-1], expected)
 
 
 def test_watchdog_is_fed_only_while_the_loop_ticks():
