@@ -26,13 +26,14 @@ def reach(cfg):
 
 def test_reach_converges(reach, cfg):
     """0.3 m move in 2 s on a passive, noisy-sensed vehicle: the tool settles within 5 mm of the
-    target (final second) and never strays more than 5 cm while moving."""
+    target (final second) and never strays more than 3 cm while moving."""
     summary, trace = reach
     assert summary["faults"] == 0
-    assert summary["ee_final_error_m"] < 0.005
-    assert summary["ee_max_error_m"] < 0.05
+    assert summary["ee_final_error_m"] < 0.005  # measured 3.9 mm
+    assert summary["ee_max_error_m"] < 0.03  # measured 11.5 mm
     err = trace.arrays()["ee_error"]
-    assert err[-50:].mean() < err.max()  # it settles after the move
+    # it settles after the move: the last 50 samples' mean is 0.26 of the peak (measured)
+    assert err[-50:].mean() < 0.5 * err.max()
 
 
 def test_torques_within_limits(reach, cfg):
@@ -56,7 +57,8 @@ def test_fixed_base_loses_the_tool_when_the_vehicle_moves(cfg, reach):
     """The fixed-base baseline tracks in the vehicle frame: the vehicle's recoil becomes tool
     error, which the paper's controller compensates."""
     fixed, _ = run(cfg, load_scenario("reach"), "fixed_base")
-    assert fixed["ee_rms_error_m"] > 2.0 * reach[0]["ee_rms_error_m"]
+    # measured: 81 mm RMS against 4.3 mm (19x)
+    assert fixed["ee_rms_error_m"] > 6.0 * reach[0]["ee_rms_error_m"]
 
 
 def test_every_shipped_scenario_parses_and_states_its_purpose():

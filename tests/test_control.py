@@ -535,17 +535,18 @@ def _rpy(qpin):
 
 
 @pytest.mark.parametrize(
-    ("name", "task", "bound"),
-    [("no_damping", "pose", 1e-3), ("two_time_scale", "position", 1e-3),
-     ("two_time_scale", "pose", 6e-3)],
+    ("name", "task", "bound", "bound_R"),
+    # measured: 2.9e-4 m / 1.1e-4 rad, 2.9e-4 m, 6.1e-4 m / 1.6e-3 rad; bounds ~3x
+    [("no_damping", "pose", 9e-4, 3.5e-4), ("two_time_scale", "position", 9e-4, None),
+     ("two_time_scale", "pose", 1.8e-3, 5e-3)],
 )
-def test_closed_loop_step(model, name, task, bound):
+def test_closed_loop_step(model, name, task, bound, bound_R):
     """A 0.1 m tool step in NED: within 2 s the tool is within ``bound`` of it (two_time_scale
-    pose keeps a few mm, the price of u_slow in the 6-D task), without faults."""
+    pose keeps more, the price of u_slow in the 6-D task), without faults."""
     c, err, err_R = _closed_loop(model, name, task, np.array([0.1, 0.0, 0.0]))
     assert err < bound, err
-    if task == "pose":
-        assert err_R < 0.02
+    if bound_R is not None:
+        assert err_R < bound_R, err_R
     assert c.fault_count == 0 and c.saturation_count == 0
 
 

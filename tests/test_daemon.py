@@ -95,14 +95,29 @@ def _copy(m: Measurements) -> Measurements:
 # ---------------------------------------------------------------- the state machine
 
 
+# the diagram of uvmsd.daemon.modes, written out here (not read from TRANSITIONS)
+ALLOWED = {
+    ("STARTUP", "WAIT_INPUTS"), ("STARTUP", "FAULT"), ("STARTUP", "STOPPING"),
+    ("WAIT_INPUTS", "HOLD"), ("WAIT_INPUTS", "FAULT"), ("WAIT_INPUTS", "STOPPING"),
+    ("HOLD", "TRACK"), ("HOLD", "FAULT"), ("HOLD", "STOPPING"),
+    ("TRACK", "HOLD"), ("TRACK", "FAULT"), ("TRACK", "STOPPING"),
+    ("FAULT", "HOLD"), ("FAULT", "STOPPING"),
+}
+
+
 def test_transition_table_refuses_everything_else():
+    """Each of the 36 (from, to) pairs: the 14 of the diagram are taken, the rest refused and
+    counted, and a refused one leaves the mode, its time and the history as they were."""
+    assert {(a.name, b.name) for a in Mode for b in TRANSITIONS[a]} == ALLOWED
     for a in Mode:
         for b in Mode:
             m = ModeMachine()
-            m.mode = a
-            assert m.go(b, 0.0, "test") is (b in TRANSITIONS[a])
-            assert m.mode is (b if b in TRANSITIONS[a] else a)
-    assert not TRANSITIONS[Mode.STOPPING]
+            m.mode, m.since = a, 1.0
+            allowed = (a.name, b.name) in ALLOWED
+            assert m.go(b, 2.0, "test") is allowed
+            assert m.mode is (b if allowed else a)
+            assert m.since == (2.0 if allowed else 1.0) and m.refused == (0 if allowed else 1)
+            assert m.history == ([(2.0, a, b, "test")] if allowed else [])
 
 
 def test_startup_wait_inputs_hold(cfg, model):

@@ -9,8 +9,10 @@ import time
 from pathlib import Path
 
 import pytest
+from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
+from tests.support import wait_for
 from tests.test_telemetry_support import fill, free_port, telemetry_config
 from uvmsd.config.telemetry import McapConfig
 from uvmsd.telemetry import TelemetryLink
@@ -65,22 +67,51 @@ def test_sigkill_of_the_recording_process_keeps_all_but_the_last_chunk(tmp_path:
     link = TelemetryLink.start(cfg, 6, record_dir=tmp_path)
     try:
         for k in range(500):
-            rec = link.claim()
-            assert rec is not None
+            rec = wait_claim(link)
             fill(rec, k, 6)
             link.commit()
-            time.sleep(0.002)
-        time.sleep(0.6)  # the publisher drains and closes at least one more chunk
+        # the publisher drains the ring and closes chunks every flush_s: wait (on a loaded
+        # machine, as long as it takes) until the file holds the first 450 records
+        assert wait_for(lambda: len(_states(tmp_path)) >= 450, timeout=30.0, poll=0.05)
         pid = link.pid
         assert pid is not None
         os.kill(pid, signal.SIGKILL)
-        time.sleep(0.2)
+        assert wait_for(lambda: not _alive(pid), timeout=10.0)
     finally:
-        link.close(timeout=1.0)
+        link.close(timeout=5.0)
         link.close()
     (path,) = tmp_path.glob("*.mcap")
-    with open(path, "rb") as f, pytest.raises(Exception):  # noqa: B017 (no footer: any error)
-        assert make_reader(f).get_summary() is not None
-    seqs = [json.loads(m.data)["seq"] for m in read_messages(path) if m.topic == "/state"]
+    with open(path, "rb") as f, pytest.raises(McapError):  # killed: no footer, no summary
+        make_reader(f).get_summary()
+    seqs = _states(tmp_path)
     assert seqs == list(range(len(seqs)))
-    assert len(seqs) >= 450  # everything up to the last flush, 0.2 s before the kill at most
+    assert len(seqs) >= 450  # everything written before the kill is readable
+
+
+def _states(directory: Path) -> list[int]:
+    """``seq`` of the ``/state`` messages readable from the (torn) recording in ``directory``."""
+    paths = list(directory.glob("*.mcap"))
+    if not paths:
+        return []
+    return [json.loads(m.data)["seq"] for m in read_messages(paths[0]) if m.topic == "/state"]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie until its parent reaps it: dead for this test
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def wait_claim(link: TelemetryLink):
+    """A free ring slot: the publisher frees them as it drains (wait for one, generously)."""
+    deadline = time.monotonic() + 10.0
+    while (rec := link.claim()) is None:
+        assert time.monotonic() < deadline, "the telemetry ring never drained"
+        time.sleep(0.001)
+    return rec

@@ -151,14 +151,17 @@ def test_reference_sanity(seed):
 def test_mass_matrix_structure(seed):
     c = case(seed)
     d, M = c.data, c.data.M
-    close(M, M.T, rtol=1e-12)  # assembled symmetric up to round-off
+    # the lower triangle is mirrored from the upper one: both halves against the reference
+    # (summed there as J^T M J, never mirrored)
+    M_ref = c.ref.mass_matrix(c.q)
+    close(np.triu(M), np.triu(M_ref))
+    close(np.tril(M), np.tril(M_ref))
     np.linalg.cholesky(M)  # positive definite
     assert np.linalg.eigvalsh(M)[0] > 0
     # partition views (Eq. 46) are views of M and reassemble it
     for block in (d.M11, d.M12, d.M22):
         assert np.shares_memory(block, d.M)
     assert np.shares_memory(d.h1, d.h) and np.shares_memory(d.h2, d.h)
-    # (M is symmetric to round-off only: the added-mass sum J^T M_A J is not symmetrized)
     close(np.block([[d.M11, d.M12], [d.M12.T, d.M22]]), M, rtol=1e-12)
     np.testing.assert_array_equal(np.concatenate([d.h1, d.h2]), d.h)
     # Eq. 36: M11 = M_v + M_s(q); M_v = the vehicle's own rigid + added inertia (reference)

@@ -1,0 +1,91 @@
+"""The MIT-mode CAN codec against frames written out by hand (DESIGN.md section 7), socket-free.
+
+The round-trip tests (tests/test_can.py, tests/test_fuzz.py) hold for any consistent pair of
+encoder and decoder; these golden frames pin the byte layout and the scaling themselves.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from drivers.can import (
+    SPECIAL_FRAMES,
+    JointRanges,
+    decode_command,
+    decode_reply,
+    encode_command,
+    encode_reply,
+    float_to_uint,
+    frame_bits,
+    uint_to_float,
+)
+
+R = JointRanges()  # position +-12.5, velocity +-10, torque +-30, kp 0..500, kd 0..5
+
+
+@pytest.mark.parametrize(
+    ("values", "frame"),
+    [
+        # p 65535 = FFFF, v 0 = 000, kp 0 = 000, kd 4095 = FFF, t 4095 = FFF
+        ((12.5, -10.0, 0.0, 5.0, 30.0), "ffff000000ffffff"),
+        # p 0, v FFF, kp FFF, kd 000, t 000
+        ((-12.5, 10.0, 500.0, 0.0, -30.0), "0000ffffff000000"),
+        # mid-range: round(32767.5) = 32768 = 8000, 2048 = 800 (round half to even)
+        ((0.0, 0.0, 250.0, 2.5, 0.0), "8000800800800800"),
+        # beyond the ranges: clipped; NaN torque: the raw value nearest 0 N m
+        ((99.0, -99.0, 1e9, -1.0, math.nan), "ffff000fff000800"),
+        # v 0x123 = 291 -> -10 + 291 * 20 / 4095; kp 0x456; kd 0x789; t 0xabc
+        ((-12.5 + 0x1234 * 25 / 65535, -10 + 0x123 * 20 / 4095, 0x456 * 500 / 4095,
+          0x789 * 5 / 4095, -30 + 0xABC * 60 / 4095), "1234123456789abc"),
+    ],
+)
+def test_command_frames_written_out(values, frame):
+    data = encode_command(R, *values)
+    assert data.hex() == frame
+    decoded = decode_command(R, bytes.fromhex(frame))
+    for x, lo_hi, y in zip(values, (R.position, R.velocity, R.kp, R.kd, R.torque), decoded,
+                           strict=True):
+        lo, hi = lo_hi
+        target = 0.0 if math.isnan(x) else min(max(x, lo), hi)
+        assert abs(y - target) <= (hi - lo) / 4095 / 2 + 1e-12
+
+
+def test_reply_frames_written_out():
+    assert encode_reply(R, 7, 12.5, -10.0, 30.0).hex() == "07ffff000fff"
+    assert encode_reply(R, 0x1FF, -12.5, 10.0, -30.0).hex() == "ff0000fff000"  # id & 0xFF
+    p, v, t = decode_reply(R, bytes.fromhex("071234123456"))
+    assert p == pytest.approx(-12.5 + 0x1234 * 25 / 65535, abs=1e-12)
+    assert v == pytest.approx(-10 + 0x123 * 20 / 4095, abs=1e-12)
+    assert t == pytest.approx(-30 + 0x456 * 60 / 4095, abs=1e-12)
+
+
+def test_scaling_ends_and_rounding():
+    assert float_to_uint(-1.0, -1.0, 1.0, 12) == 0
+    assert float_to_uint(1.0, -1.0, 1.0, 12) == 4095
+    assert float_to_uint(math.inf, -1.0, 1.0, 12) == 4095
+    assert float_to_uint(-math.inf, -1.0, 1.0, 12) == 0
+    assert float_to_uint(math.nan, -1.0, 3.0, 12) == round(4095 / 4)  # nearest 0
+    assert float_to_uint(math.nan, 2.0, 3.0, 8) == 0  # 0 outside the range: its nearer end
+    assert float_to_uint(-1.0 + 2.0 / 4095 * 0.49, -1.0, 1.0, 12) == 0
+    assert float_to_uint(-1.0 + 2.0 / 4095 * 0.51, -1.0, 1.0, 12) == 1
+    assert uint_to_float(0, -2.0, 6.0, 8) == -2.0
+    assert uint_to_float(255, -2.0, 6.0, 8) == 6.0
+    assert uint_to_float(51, -2.0, 6.0, 8) == pytest.approx(-2.0 + 51 * 8 / 255, abs=1e-15)
+
+
+def test_the_special_frame_corner_lowers_the_torque_lsb():
+    r0 = JointRanges(torque=(0.0, 4095.0))
+    top = (12.5, 10.0, 500.0, 5.0)
+    for low in (0xFC, 0xFD, 0xFE):
+        frame = bytes.fromhex("ffffffffffffff") + bytes((low,))
+        assert frame in SPECIAL_FRAMES
+        assert encode_command(r0, *top, float(0xF00 + low)).hex() == "ffffffffffffff" + "fb"
+    assert encode_command(r0, *top, float(0xFFF)).hex() == "ffffffffffffffff"  # not special
+    assert encode_command(r0, *top, float(0xFFB)).hex() == "ffffffffffffff" + "fb"
+
+
+def test_frame_bits():
+    assert [frame_bits(d) for d in (0, 6, 8)] == [47, 95, 111]
+    assert [frame_bits(d, True) for d in (0, 6, 8)] == [47 + 8, 115, 135]
