@@ -7,9 +7,11 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import queue
 import signal
 import socket
 import subprocess
+import threading
 import time
 from pathlib import Path
 
@@ -153,8 +155,6 @@ def test_notifier_paths_abstract_namespace_and_watchdog_pid(tmp_path):
 
 
 def test_daemon_notifies_ready_watchdog_status_stopping(cfg, tmp_path):
-    import threading
-
     s = _notify_socket(tmp_path / "n.sock")
     s.settimeout(0.5)
     got: list[str] = []
@@ -189,11 +189,49 @@ def _spawn(*args):
                         stderr=subprocess.PIPE)
 
 
+class _Log:
+    """The daemon's stderr, read line by line on a thread (select on a buffered text pipe can
+    miss a line already read ahead); ``wait`` for a line, ``text`` for all of it."""
+
+    def __init__(self, proc):
+        self.lines: queue.Queue[str] = queue.Queue()
+        self.seen: list[str] = []
+        self._reader = threading.Thread(target=self._read, args=(proc.stderr,), daemon=True)
+        self._reader.start()
+
+    def _read(self, stream) -> None:
+        for line in stream:
+            self.lines.put(line)
+
+    def wait(self, text: str, timeout: float = 30.0) -> str:
+        """The first new line that contains ``text`` (up to ``timeout`` s: generous for a
+        loaded machine; fails the test otherwise)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                line = self.lines.get(timeout=max(deadline - time.monotonic(), 1e-3))
+            except queue.Empty:
+                raise AssertionError(f"no {text!r} in the daemon's log within {timeout:g} s: "
+                                     f"{self.seen}") from None
+            self.seen.append(line)
+            if text in line:
+                return line
+
+    def text(self) -> str:
+        """Everything the daemon logged (after it ended)."""
+        self._reader.join(10.0)
+        while not self.lines.empty():
+            self.seen.append(self.lines.get())
+        return "".join(self.seen)
+
+
 def test_sigterm_stops_cleanly_with_exit_0():
     proc = _spawn("--mission", "demo")
-    time.sleep(0.3)
+    log = _Log(proc)
+    log.wait("to=TRACK")  # the mission has started
     proc.send_signal(signal.SIGTERM)
-    out, err = proc.communicate(timeout=30)
+    proc.wait(timeout=30)
+    out, err = proc.stdout.read(), log.text()
     assert proc.returncode == 0, err
     s = json.loads(out)
     assert s["stop_reason"] == "SIGTERM" and s["final_mode"] == "STOPPING"
@@ -203,10 +241,12 @@ def test_sigterm_stops_cleanly_with_exit_0():
 
 def test_second_signal_aborts_at_once_with_the_safe_action():
     proc = _spawn()
+    log = _Log(proc)
     proc.send_signal(signal.SIGINT)
-    time.sleep(0.05)  # two pending SIGINTs would merge into one
+    log.wait("to=STOPPING")  # the first one is handled (two pending would merge)
     proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=30)
+    proc.wait(timeout=30)
+    out, err = proc.stdout.read(), log.text()
     assert proc.returncode == 128 + signal.SIGINT, err
     s = json.loads(out)
     assert s["last_command_safe"] and s["stop_reason"] == "SIGINT"

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 import zenoh
 
+from tests.support import wait_for
 from tests.test_telemetry_support import fill, free_port, peer_json5, telemetry_config
 from uvmsd.telemetry import TelemetryError, TelemetryLink
 from uvmsd.telemetry.recorder import CHANNELS, read_messages
@@ -59,7 +60,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
             "--count",
             "30",
             "--duration",
-            "20",
+            "120",
             "--connect",
             f"tcp/127.0.0.1:{port}",
         ],
@@ -81,8 +82,23 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
                 out.encodings.add(str(sample.encoding))
 
     sub = session.declare_subscriber("uvms/odin/**", collect)
+    cli_lines: list[str] = []
+    cli_reader = threading.Thread(target=lambda: cli_lines.extend(cli.stdout), daemon=True)
+    cli_reader.start()
+
+    def answered() -> int:  # commands the publisher has accepted or rejected (events)
+        with lock:
+            return sum(e["kind"] in ("command_accepted", "command_rejected")
+                       for e in out.samples["events"])
+
     try:
-        time.sleep(1.0)  # subscriptions propagate; the CLI connects
+        # subscriptions propagate and the CLI connects (its start-up takes seconds on a
+        # loaded machine): status until both the CLI and this session have seen one
+        def connected() -> bool:
+            link.status({"mode": "hold", "ok": True})
+            return bool(cli_lines) and bool(out.samples["status"])
+
+        assert wait_for(connected, timeout=60.0, poll=0.1), "the CLI never received a sample"
         out.commands = []
         puts = {
             50: ("cmd/mode", {"mode": "hold", "id": 1}),
@@ -105,28 +121,32 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
                 link.status({"mode": "track" if k == 20 else "hold", "ok": True})
             if k in puts:
                 key, payload = puts[k]
+                before = answered()
                 session.put(f"uvms/odin/{key}", json.dumps(payload).encode())
+                # one at a time: a stalled publisher must not see two at once (rate limit)
+                assert wait_for(lambda b=before: answered() > b, timeout=30.0)
             if (cmd := link.poll_command()) is not None:
                 out.commands.append(cmd)
             next_t += 0.002
             time.sleep(max(0.0, next_t - time.perf_counter()))
-        deadline = time.monotonic() + 2.0
+        deadline = time.monotonic() + 30.0
         while len(out.commands) < 2 and time.monotonic() < deadline:
             if (cmd := link.poll_command()) is not None:
                 out.commands.append(cmd)
             time.sleep(0.01)
         out.replies = {}
         for topic in ("status", "config"):
-            replies = list(session.get(f"uvms/odin/{topic}", timeout=3.0))
+            replies = list(session.get(f"uvms/odin/{topic}", timeout=10.0))
             assert replies and replies[0].ok is not None
             out.replies[topic] = (
                 json.loads(replies[0].ok.payload.to_bytes()),
                 str(replies[0].ok.encoding),
             )
         out.alive = [
-            str(r.ok.key_expr) for r in session.liveliness().get("uvms/odin/alive", timeout=3.0)
+            str(r.ok.key_expr) for r in session.liveliness().get("uvms/odin/alive", timeout=10.0)
         ]
-        time.sleep(0.3)
+        last = (TICKS - 1) * 0.002 - 0.02  # the last decimated state has arrived
+        wait_for(lambda: any(x["t"] >= last for x in list(out.samples["state"])), timeout=30.0)
         out.dropped = link.dropped
     finally:
         link.close()
@@ -134,12 +154,13 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
         sub.undeclare()
         session.close()
         try:
-            stdout, _ = cli.communicate(timeout=20)
+            cli.wait(timeout=30)
         finally:
             if cli.poll() is None:
                 cli.kill()
                 cli.wait()
-    out.cli = stdout
+        cli_reader.join(10.0)
+    out.cli = "".join(cli_lines)
     out.files = sorted(record_dir.glob("*.mcap"))
     return out
 
