@@ -217,7 +217,8 @@ def test_motor_mode_commands_and_silence(virtual_rig):
         node.send(can.Message(arbitration_id=0, is_extended_id=False, data=encode_reply(
             JointRanges.from_config(cfg_joint), cfg_joint.node_id, 0.0, 0.0, 0.0)))
     assert wait_for(lambda: joints.in_motor_mode.all())
-    time.sleep(0.06)  # past reply_timeout_s: the acknowledgements are old by the check below
+    # past reply_timeout_s: the acknowledgements are old by the checks below
+    assert wait_for(lambda: joints.timed_out() == list(range(6)))
     assert joints.send_torques(np.array([1.0, -2.0, 0, 0, 0, 30.0]))
     cmds = {m.arbitration_id: m for m in _frames(node, 6)}
     assert sorted(cmds) == [1, 2, 3, 4, 5, 6]

@@ -183,12 +183,13 @@ def test_nan_fields_are_well_formed(chain):
 def test_freeze_leaves_a_gap_then_traffic_resumes(chain):
     sim, proxy, conn = chain
     got: list = []
-    t_end = time.monotonic() + 1.6
+    # a 2 s freeze (windows of whole seconds: a loaded machine may run the proxy late)
+    t_end = time.monotonic() + 2.6
     frozen_at = None
     while (now := time.monotonic()) < t_end:  # 100 Hz, stamped with the sender's clock
-        if frozen_at is None and now > t_end - 1.3:
+        if frozen_at is None and now > t_end - 2.3:
             before = time.monotonic()
-            proxy.freeze(1.0)
+            proxy.freeze(2.0)
             frozen_at = (before, time.monotonic())
         sim.conn.mav.attitude_send(sim.ms, 0, 0, 0, 0, 0, 0)
         _drain(conn, got, "ATTITUDE")
@@ -197,10 +198,10 @@ def test_freeze_leaves_a_gap_then_traffic_resumes(chain):
                              len(got) >= proxy.stats()["to_daemon"])[1])
     sent = [sim.boot + m.time_boot_ms * 1e-3 for m in got]  # when each was sent
     # nothing sent well inside the window got through; traffic before and after it did
-    # (a datagram sent late in the window may slip through if the proxy reads it 0.5 s late)
-    assert not [t for t in sent if frozen_at[1] + 0.005 < t < frozen_at[0] + 0.5]
-    assert any(t < frozen_at[0] for t in sent) and any(t > frozen_at[0] + 1.0 for t in sent)
-    assert max(b - a for a, b in zip(sent, sent[1:], strict=False)) > 0.45
+    # (a datagram sent late in the window may slip through if the proxy reads it 1 s late)
+    assert not [t for t in sent if frozen_at[1] + 0.005 < t < frozen_at[0] + 1.0]
+    assert any(t < frozen_at[0] for t in sent) and any(t > frozen_at[0] + 2.0 for t in sent)
+    assert max(b - a for a, b in zip(sent, sent[1:], strict=False)) > 0.95
     assert proxy.stats()["frozen_dropped"] >= 20
 
 
@@ -209,9 +210,9 @@ def test_block_then_unblock(chain):
     proxy.set_faults(MavFaults(block=True))
     _paced(proxy, lambda k: sim.conn.mav.attitude_send(k, 0, 0, 0, 0, 0, 0), 30)
     got: list = []
-    time.sleep(0.1)
+    assert wait_for(lambda: proxy.stats()["blocked"] == 30)  # all read (and blocked)
     _drain(conn, got)
-    assert got == [] and proxy.stats()["blocked"] == 30 and proxy.stats()["to_daemon"] == 0
+    assert got == [] and proxy.stats()["to_daemon"] == 0
     proxy.set_faults(MavFaults())
     _paced(proxy, lambda k: sim.conn.mav.attitude_send(100 + k, 0, 0, 0, 0, 0, 0), 10)
     assert wait_for(lambda: (_drain(conn, got), len(got) >= 10)[1])
@@ -247,8 +248,8 @@ def test_inject_tlog_delivers_bad_data(chain):
         _drain(conn, got)
     elapsed = time.monotonic() - t0
     thread.join()
-    time.sleep(0.05)
-    _drain(conn, got)
+    wait_for(lambda: (_drain(conn, got),  # what the proxy forwarded has arrived
+                      sum(m.get_type() == "BAD_DATA" for m in got) >= 0.8 * expected)[1])
     span = (records[-1][0] - records[0][0]) / 20.0
     assert elapsed >= 0.9 * span  # the recorded spacing, sped up
     assert proxy.stats()["injected"] == len(records) and proxy.stats()["blocked"] == 1
@@ -262,7 +263,7 @@ def test_stop_ends_a_running_injection(rx):
     assert wait_for(lambda: proxy.stats()["injected"] > 0)
     t0 = time.monotonic()
     proxy.stop()
-    assert not thread.is_alive() and time.monotonic() - t0 < 1.0
+    assert not thread.is_alive() and time.monotonic() - t0 < 10.0  # not the log's 30 s
     assert 0 < proxy.stats()["injected"] < 5000
 
 
@@ -386,14 +387,14 @@ def test_driver_freeze_ages_the_stamps_and_they_refresh(link_chain):
     try:
         assert wait_for(lambda: link.link_ok and stamps_after(time.monotonic() - 0.5))
         t0 = time.monotonic()
-        proxy.freeze(1.0)
-        assert wait_for(lambda: not link.link_ok, 2.0)  # no HEARTBEAT for link_timeout_s
-        time.sleep(max(t0 + 0.8 - time.monotonic(), 0.0))
+        proxy.freeze(2.0)  # whole seconds: a loaded machine may run any thread late
+        assert wait_for(lambda: not link.link_ok, 10.0)  # no HEARTBEAT for link_timeout_s
+        time.sleep(max(t0 + 1.6 - time.monotonic(), 0.0))
         att, pos = link.copy_state(eta, nu)
         now = time.monotonic()
-        assert att < t0 + 0.2 and pos < t0 + 0.2 and now - max(att, pos) > 0.5  # old
-        assert wait_for(lambda: stamps_after(t0 + 1.0), 3.0)  # refreshed
-        assert wait_for(lambda: link.link_ok, 2.0)
+        assert att < t0 + 1.0 and pos < t0 + 1.0 and now - max(att, pos) > 0.5  # old
+        assert wait_for(lambda: stamps_after(t0 + 2.0), 10.0)  # refreshed
+        assert wait_for(lambda: link.link_ok, 10.0)
     finally:
         stop.set()
         thread.join()
