@@ -6,7 +6,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: run test lint bench clean
+.PHONY: run test lint bench mutate clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -30,5 +30,11 @@ bench: $(STAMP)
 	$(BIN)/uvmsd bench hil
 	$(BIN)/uvmsd bench closed-loop --readme README.md
 
+# mutation testing (docs/mutation.md): long (hours on 2 cores), resumable, not part of `test`;
+# MUTANTS="uvmsd.control.laws.*" limits it to some mutants
+mutate: $(STAMP)
+	nice -n 10 $(BIN)/mutmut run --max-children 2 $(MUTANTS)
+	$(BIN)/mutmut results --all true | $(BIN)/python tests/mutation_score.py --survivors
+
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) build *.egg-info mutants
