@@ -6,6 +6,7 @@ encoder and decoder; these golden frames pin the byte layout and the scaling the
 
 from __future__ import annotations
 
+import logging
 import math
 
 import pytest
@@ -13,6 +14,8 @@ import pytest
 from drivers.can import (
     SPECIAL_FRAMES,
     JointRanges,
+    bus_loads,
+    check_bus_load,
     decode_command,
     decode_reply,
     encode_command,
@@ -21,6 +24,9 @@ from drivers.can import (
     frame_bits,
     uint_to_float,
 )
+from uvmsd.cli import DEFAULT_CONFIG
+from uvmsd.config import load_config
+from uvmsd.errors import ConfigError
 
 R = JointRanges()  # position +-12.5, velocity +-10, torque +-30, kp 0..500, kd 0..5
 
@@ -87,5 +93,34 @@ def test_the_special_frame_corner_lowers_the_torque_lsb():
 
 
 def test_frame_bits():
-    assert [frame_bits(d) for d in (0, 6, 8)] == [47, 95, 111]
-    assert [frame_bits(d, True) for d in (0, 6, 8)] == [47 + 8, 115, 135]
+    """``47 + 8 dlc`` bits, plus ``(34 + 8 dlc - 1) // 4`` stuff bits in the worst case (that
+    numerator is 1 mod 4, so +-1 in it changes nothing: docs/mutation.md)."""
+    assert [frame_bits(d) for d in range(9)] == [47 + 8 * d for d in range(9)]
+    assert [frame_bits(d, True) for d in range(9)] == [55 + 10 * d for d in range(9)]
+
+
+def test_bus_load_figures_and_messages(caplog):
+    """ODIN's one bus of 6 joints at 1 Mbit/s: (111 + 95) / (135 + 115) bits per joint and
+    tick; the warning and the refusal name the bus and its loads; the thresholds are
+    strict (exactly 70 % or 90 % passes: 466.67 Hz and 600 Hz give exactly those)."""
+    can_cfg = load_config(DEFAULT_CONFIG).backend.can
+    (load,) = bus_loads(can_cfg, 500.0)
+    assert (load.bus, load.joints, load.frames_per_s, load.bitrate) == ("arm", 6, 6000.0, 10**6)
+    assert load.nominal == 6 * 500.0 * 206 / 1e6 and load.worst == 6 * 500.0 * 250 / 1e6
+    with caplog.at_level(logging.WARNING, logger="drivers.can"):
+        assert check_bus_load(can_cfg, 500.0) == [load]
+    assert caplog.messages == [
+        "backend.can bus 'arm': 6 joints at 500 Hz load 1 Mbit/s to 62 % (75 % with "
+        "worst-case stuffing): above 70 %"]
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="drivers.can"):
+        assert bus_loads(can_cfg, 0.7e6 / 1500)[0].worst == 0.7
+        check_bus_load(can_cfg, 0.7e6 / 1500)
+        assert bus_loads(can_cfg, 600.0)[0].worst == 0.9
+        check_bus_load(can_cfg, 600.0)  # warns, does not refuse
+    assert len(caplog.messages) == 1 and "600 Hz" in caplog.messages[0]  # 70 %: silent
+    with pytest.raises(ConfigError) as e:
+        check_bus_load(can_cfg, 1000.0)
+    assert e.value.problems == [
+        "backend.can bus 'arm': 6 joints at 1000 Hz load 1 Mbit/s to 124 % (150 % with "
+        "worst-case stuffing): expected at most 90 %"]

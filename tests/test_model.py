@@ -178,6 +178,21 @@ def test_mass_matrix_structure(seed):
     close(mb.M_s, M_s, scale=np.abs(mb.M_v).max())
 
 
+def test_damped_pinv_is_the_svd_filter():
+    """``A^T (A A^T + l^2 I)^-1 = V diag(s / (s^2 + l^2)) U^T`` (Eq. 10) for a wide and a tall
+    ``A``, the default ``l = 1e-3`` on a nearly singular one (where it matters)."""
+    rng = np.random.default_rng(5)
+    for shape, damping in (((3, 6), 0.3), ((6, 4), 0.05)):
+        A = rng.normal(size=shape)
+        U, s, Vt = np.linalg.svd(A, full_matrices=False)
+        expected = Vt.T @ np.diag(s / (s**2 + damping**2)) @ U.T
+        close(terms.damped_pinv(A, damping), expected, rtol=1e-10)
+    A = rng.normal(size=(3, 6))
+    A[2] = A[1] + 1e-4 * rng.normal(size=6)  # sigma_min ~ 1e-4 < 1e-3
+    U, s, Vt = np.linalg.svd(A, full_matrices=False)
+    close(terms.damped_pinv(A), Vt.T @ np.diag(s / (s**2 + 1e-6)) @ U.T, rtol=1e-8)
+
+
 # ------------------------------------------------------------------ Coriolis (Theorem 1)
 
 
