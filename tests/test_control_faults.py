@@ -1,0 +1,100 @@
+"""The controllers' fault paths field by field (safe output, held slow terms) and Eq. 51 with a
+vehicle wrench, against the forward dynamics."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from uvmsd.cli import DEFAULT_CONFIG
+from uvmsd.config import load_config
+from uvmsd.control import StateEstimate, ToolReference, make_controller
+from uvmsd.control.laws import nu_dot_eq51
+from uvmsd.control.settings import ControlSettings
+from uvmsd.model import ModelData, build_model, configuration, evaluate, forward_dynamics
+
+Q_NOMINAL = np.array([0.1, 1.8, 1.0, 1.3, 1.3, -1.0])
+NAMES = ("two_time_scale", "no_damping", "fixed_base")
+
+
+@pytest.fixture(scope="module")
+def model():
+    return build_model(load_config(DEFAULT_CONFIG).plant)
+
+
+def _state(nu=(0.1, -0.05, 0.02, 0.01, 0.02, -0.03)) -> StateEstimate:
+    return StateEstimate(eta=np.array([0.5, -0.2, 1.0, 0.05, -0.04, 0.3]), nu=np.array(nu),
+                         q=Q_NOMINAL.copy(), qdot=np.array([0.1, -0.2, 0.1, 0.3, -0.1, 0.2]))
+
+
+def _data(model, est) -> ModelData:
+    mu = np.concatenate([est.nu, est.qdot])
+    return evaluate(model, ModelData(model), configuration(est.eta, est.q), mu)
+
+
+@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("passive", [True, False])
+def test_safe_output_is_zero_everywhere_and_counted_once_per_tick(model, name, passive):
+    est = _state()
+    data = _data(model, est)
+    ref = ToolReference(p=data.p_e.copy(), R=data.R_e.copy())
+    c = make_controller(name, model, ControlSettings(K_v=(0.0 if passive else 40.0,) * 6))
+    c.reset(est, ref)
+    c.update_slow(0.0, est, data)
+    bad = _state(nu=(math.nan, 0, 0, 0, 0, 0))
+    for k in (1, 2):
+        out = c.update_fast(0.002 * k, bad, ref, data)
+        assert out.fault and c.fault_count == k and c.last_fault == "non-finite state estimate"
+        for part in (out.tau_m, out.u_fast, out.u_slow, out.u):
+            np.testing.assert_array_equal(part, np.zeros(model.n))
+        if passive:
+            assert out.tau_v is None
+        else:
+            np.testing.assert_array_equal(out.tau_v, np.zeros(6))
+
+
+@pytest.mark.parametrize("passive", [True, False])
+def test_a_non_finite_slow_tick_zeroes_the_held_terms(model, passive):
+    """``update_slow`` on a state whose terms are not finite: ``u_slow`` (non-zero before) and
+    ``tau_v`` are zeroed, not left or set to anything else, and the fault is counted once."""
+    est = _state()
+    data = _data(model, est)
+    ref = ToolReference(p=data.p_e.copy(), R=data.R_e.copy())
+    s = ControlSettings(K_v=(0.0 if passive else 40.0,) * 6, eta_d_source="setpoint",
+                        eta_d=(0.0,) * 6)  # the vehicle off its setpoint: tau_v != 0
+    c = make_controller("two_time_scale", model, s)
+    c.reset(est, ref)
+    c.update_slow(0.0, est, data)
+    assert np.abs(c.u_slow).max() > 1e-3 and c.fault_count == 0
+    assert passive or np.abs(c.tau_v).max() > 1e-3
+    bad = _state(nu=(math.inf, 0, 0, 0, 0, 0))
+    c.update_slow(0.02, bad, data)
+    assert c.fault_count == 1 and c.last_fault
+    np.testing.assert_array_equal(c.u_slow, np.zeros(model.n))
+    if passive:
+        assert c.tau_v is None
+    else:
+        assert c.tau_v.shape == (6,)
+        np.testing.assert_array_equal(c.tau_v, np.zeros(6))
+    c.update_slow(0.04, bad, data)
+    assert c.fault_count == 2  # every faulty slow tick counts
+
+
+def test_eq51_with_a_vehicle_wrench_matches_the_forward_dynamics(model):
+    """``nu_dot = -M11^-1 (M12 q_ddot + h1 - tau_v)``: the vehicle rows of the full forward
+    dynamics under any joint torque and thruster wrench."""
+    rng = np.random.default_rng(3)
+    est = _state()
+    data = _data(model, est)
+    qpin = configuration(est.eta, est.q)
+    mu = np.concatenate([est.nu, est.qdot])
+    for _ in range(3):
+        tau_v, tau_m = rng.normal(0, 20, 6), rng.normal(0, 2, model.n)
+        mu_dot = forward_dynamics(model, ModelData(model), qpin, mu,
+                                  np.concatenate([tau_v, tau_m]))
+        got = nu_dot_eq51(data, mu_dot[6:], np.linalg.solve(data.M11, tau_v))
+        np.testing.assert_allclose(got, mu_dot[:6], rtol=1e-9, atol=1e-9)
+        passive = nu_dot_eq51(data, mu_dot[6:], None)  # no wrench: its share missing
+        assert np.abs(passive - mu_dot[:6]).max() > 1e-3
