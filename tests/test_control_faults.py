@@ -6,12 +6,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from uvmsd.cli import DEFAULT_CONFIG
 from uvmsd.config import load_config
 from uvmsd.control import StateEstimate, ToolReference, make_controller
-from uvmsd.control.laws import nu_dot_eq51
+from uvmsd.control.laws import nu_dot_eq51, vehicle_wrench
+from uvmsd.control.linalg import so3_exp, so3_log
 from uvmsd.control.settings import ControlSettings
 from uvmsd.model import ModelData, build_model, configuration, evaluate, forward_dynamics
 
@@ -98,3 +100,39 @@ def test_eq51_with_a_vehicle_wrench_matches_the_forward_dynamics(model):
         np.testing.assert_allclose(got, mu_dot[:6], rtol=1e-9, atol=1e-9)
         passive = nu_dot_eq51(data, mu_dot[6:], None)  # no wrench: its share missing
         assert np.abs(passive - mu_dot[:6]).max() > 1e-3
+
+
+def test_so3_exp_is_rodrigues():
+    """``so3_exp`` (missions and trajectories) against Pinocchio's exp map, the identity for a
+    zero rotation, and ``log`` inverting it."""
+    rng = np.random.default_rng(9)
+    for scale in (1e-13, 1e-6, 0.1, 1.0, 3.0):
+        for _ in range(5):
+            phi = rng.normal(size=3) * scale
+            np.testing.assert_allclose(so3_exp(phi), pin.exp3(phi), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(so3_exp(np.zeros(3)), np.eye(3))
+    phi = np.array([0.3, -0.2, 0.5])
+    np.testing.assert_allclose(so3_log(so3_exp(phi)), phi, atol=1e-12)
+    np.testing.assert_allclose(so3_exp([0, 0, 0.5]), pin.exp3(np.array([0, 0, 0.5])),
+                               atol=1e-15)  # a list works too
+
+
+def test_vehicle_wrench_with_damping_level_vehicle():
+    """Eq. 48 with the ``K_vd`` damping, level vehicle (``J_v`` = I): ``-(K_v e + K_vd nu)``
+    by hand; the controllers hold exactly that; without ``K_vd`` no damping term."""
+    eta, eta_d = np.array([0.5, -0.2, 1.0, 0, 0, 0.0]), np.zeros(6)
+    nu = np.array([0.1, -0.3, 0.2, 0.05, -0.02, 0.04])
+    K_v, K_vd = np.array([10.0, 20, 30, 40, 50, 60]), np.array([1.0, 2, 3, 4, 5, 6])
+    expected = -(K_v * (eta - eta_d) + K_vd * nu)
+    np.testing.assert_allclose(vehicle_wrench(eta, eta_d, K_v, nu, K_vd), expected, atol=1e-12)
+    np.testing.assert_allclose(vehicle_wrench(eta, eta_d, K_v, nu), -K_v * eta, atol=1e-12)
+    model = build_model(load_config(DEFAULT_CONFIG).plant)
+    est = StateEstimate(eta, nu, Q_NOMINAL.copy(), np.zeros(6))
+    s = ControlSettings(K_v=tuple(K_v), K_vd=tuple(K_vd), eta_d_source="setpoint",
+                        eta_d=(0.0,) * 6)
+    c = make_controller("two_time_scale", model, s)
+    data = _data(model, est)
+    c.reset(est, ToolReference(p=data.p_e.copy(), R=data.R_e.copy()))
+    np.testing.assert_allclose(c.tau_v, expected, atol=1e-12)
+    c.update_slow(0.0, est, data)
+    np.testing.assert_allclose(c.tau_v, expected, atol=1e-12)
