@@ -158,12 +158,16 @@ def test_daemon_notifies_ready_watchdog_status_stopping(cfg, tmp_path):
     s = _notify_socket(tmp_path / "n.sock")
     s.settimeout(0.5)
     got: list[str] = []
+    done = threading.Event()
 
-    def receive():  # blocks in recv: like systemd, never busy
+    def receive():  # blocks in recv: like systemd, never busy; a slow start-up is waited for
         while True:
             try:
                 got.append(s.recv(4096).decode())
-            except (TimeoutError, OSError):
+            except TimeoutError:
+                if done.is_set():  # the daemon has ended and nothing more came
+                    return
+            except OSError:
                 return
 
     receiver = threading.Thread(target=receive)
@@ -172,7 +176,8 @@ def test_daemon_notifies_ready_watchdog_status_stopping(cfg, tmp_path):
     d = Daemon(_fast_cfg(cfg, priority=0), RunOptions(duration=0.8, telemetry=False,
                                                       signals=False, environ=env))
     d.run()
-    receiver.join(5.0)
+    done.set()
+    receiver.join(10.0)
     s.close()
     ready = [i for i, m in enumerate(got) if m.startswith("READY=1")]
     assert ready, got

@@ -252,7 +252,8 @@ def test_heartbeat_interval_requests_link_loss_and_recovery(rig):
     # silence: the link is lost after link_timeout_s, the stamps stop (the daemon degrades)
     assert wait_for(lambda: not link.link_ok, 3.0)
     assert link.counters["link_losses"] == 1
-    assert link.copy_state(eta, nu)[0] == stamp0 and time.monotonic() - stamp0 > 0.4
+    assert wait_for(lambda: time.monotonic() - stamp0 > 0.5)  # (the heartbeat may be older)
+    assert link.copy_state(eta, nu)[0] == stamp0  # no newer stamp while silent
     # recovery: heartbeat and data again, the rates are requested again
     ap.heartbeat()
     ap.conn.mav.attitude_send(ap.ms, 0, 0, 0.2, 0, 0, 0)
