@@ -142,3 +142,105 @@ def test_vehicle_drag_of_a_vehicle_without_hydrodynamics_is_zero():
     drag = vehicle_drag(model, data, nu)
     assert isinstance(drag, np.ndarray)
     np.testing.assert_array_equal(drag, np.zeros(6))
+
+
+def _odin():
+    model = build_model(load_config(DEFAULT_CONFIG).plant)
+    est = StateEstimate(np.array([0.3, 0.1, 1.0, 0.05, -0.05, 0.2]),
+                        np.array([0.3, -0.2, 0.2, 0.0, 0.05, 0.0]), Q_NOMINAL.copy(),
+                        np.array([0.2, -0.1, 0.1, 0.0, 0.3, 0.0]))
+    data = evaluate(model, ModelData(model), configuration(est.eta, est.q),
+                    np.concatenate([est.nu, est.qdot]))
+    return model, est, data
+
+
+def test_paper_law_predicts_with_the_last_joint_acceleration_and_the_wrench():
+    """Tick 2 of the paper law predicts ``nu_dot`` by Eq. 51 from tick 1's ``u`` and the held
+    ``M11^-1 tau_v``: the torque equals the one for that ``nu_dot`` given as measured."""
+    model, est, data = _odin()
+    ref = ToolReference(p=data.p_e + 0.01, R=data.R_e.copy())
+    s = ControlSettings(u_fast_law="paper", K_v=(40.0,) * 6, eta_d_source="setpoint",
+                        eta_d=(0.0,) * 6, K_I=0.0, friction_coulomb=0.0, friction_viscous=0.0)
+    c = make_controller("no_damping", model, s)
+    c.reset(est, ref)
+    c.update_slow(0.0, est, data)
+    first = c.update_fast(0.0, est, ref, data)
+    second = c.update_fast(0.002, est, ref, data)
+    M11_inv_tau_v = np.linalg.solve(data.M11, first.tau_v)
+    given = dataclasses.replace(est, nu_dot=nu_dot_eq51(data, first.u, M11_inv_tau_v))
+    c2 = make_controller("no_damping", model, s)
+    c2.reset(given, ref)
+    c2.update_slow(0.0, given, data)
+    np.testing.assert_allclose(second.tau_m, c2.update_fast(0.0, given, ref, data).tau_m,
+                               rtol=1e-10, atol=1e-10)
+    assert np.abs(second.tau_m - first.tau_m).max() > 1e-6  # the prediction did change
+
+
+def test_reset_takes_the_configured_posture_and_the_vehicle_setpoint_here():
+    model, est, data = _odin()
+    ref = ToolReference(p=data.p_e.copy(), R=data.R_e.copy())
+    q_0 = tuple(Q_NOMINAL + 0.1)
+    c = make_controller("no_damping", model, ControlSettings(q_0=q_0, K_v=(40.0,) * 6))
+    c.reset(est, ref)
+    np.testing.assert_array_equal(c.q_0, q_0)
+    np.testing.assert_array_equal(c.tau_v, np.zeros(6))  # eta_d = eta at reset: no error
+    c.update_slow(0.0, est, data)
+    out = c.update_fast(0.0, est, ref, data)
+    assert out.u_slow_saturated is False and np.all(out.u_slow == 0.0)  # no_damping
+    np.testing.assert_array_equal(out.tau_v, np.zeros(6))
+
+
+def test_slow_overflow_is_a_non_finite_result_not_a_warning():
+    """A state that overflows the slow terms (1e200 m/s): the held terms are zeroed for
+    'non-finite slow terms', and no floating-point warning escapes."""
+    import warnings
+
+    model, est, data = _odin()
+    c = make_controller("two_time_scale", model, ControlSettings())
+    c.reset(est, ToolReference(p=data.p_e.copy(), R=data.R_e.copy()))
+    huge = dataclasses.replace(est, nu=np.full(6, 1e200))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        c.update_slow(0.0, huge, data)
+    assert c.fault_count == 1 and c.last_fault == "non-finite slow terms"
+
+
+def test_controllability_needs_full_rank_and_the_margin():
+    from uvmsd.control.laws import controllability
+
+    model, est, data = _odin()
+    margin, ok = controllability(data, (0, 1, 2), 0.0)
+    assert margin.holds and ok
+    assert controllability(data, (0, 1, 2), margin.sigma_min)[1]  # at the margin: enough
+    assert not controllability(data, (0, 1, 2), margin.sigma_min * 1.001)[1]
+    four = build_model(random_plant(3, 4))  # 4 joints cannot move 6 vehicle DOF
+    d4 = evaluate(four, ModelData(four), configuration(np.zeros(6), np.full(4, 0.3)),
+                  np.zeros(four.nv))
+    margin4, ok4 = controllability(d4, (0, 1, 2, 3, 4, 5), 0.0)
+    assert not margin4.holds and not ok4  # even with no margin asked
+
+
+def test_u_slow_static_part_saturation_count_and_the_6d_task():
+    """``u_slow_static`` cancels ``g1`` too (through ``M12``); each saturated slow tick is
+    counted; with the 6-D task on 6 joints ``u_slow`` is added as held (not projected)."""
+    model, est, data = _odin()
+    ref = ToolReference(p=data.p_e.copy(), R=data.R_e.copy())
+    base = dict(u_slow_limit=1e6, coupling_threshold=1e-9, damping=1e-9,
+                friction_coulomb=0.0, friction_viscous=0.0)
+    held = {}
+    for static in (True, False):
+        c = make_controller("two_time_scale", model, ControlSettings(u_slow_static=static,
+                                                                     **base))
+        c.reset(est, ref)
+        c.update_slow(0.0, est, data)
+        held[static] = c.u_slow.copy()
+    dofs = list(ControlSettings().damp_indices(6))
+    np.testing.assert_allclose(data.M12[dofs] @ (held[True] - held[False]), -data.g[:6][dofs],
+                               rtol=1e-6, atol=1e-9)
+    c = make_controller("two_time_scale", model, ControlSettings(u_slow_limit=1e-3))
+    c.reset(est, ref)
+    for k in range(3):
+        c.update_slow(0.02 * k, est, data)
+    assert c.u_slow_saturated and c.u_slow_saturation_count == 3
+    out = c.update_fast(0.0, est, ref, data)
+    np.testing.assert_array_equal(out.u_slow, c.u_slow)  # pose task, n = 6: not projected
