@@ -12,7 +12,7 @@ STAMP  := $(VENV)/.installed-stamp
 BUILD_REQUIRES := "scikit-build-core>=0.11,<2" "nanobind>=2.9,<4" "libpinocchio>=4.1,<4.2" \
                   "cmeel-eigen>=3.4,<3.5"
 
-.PHONY: run test lint bench clean
+.PHONY: run test lint bench mutate clean
 
 $(STAMP): pyproject.toml CMakeLists.txt $(wildcard cpp/*.cpp cpp/*.hpp)
 	$(PYTHON) -m venv $(VENV)
@@ -39,5 +39,11 @@ bench: $(STAMP)
 	$(BIN)/uvmsd bench hil
 	$(BIN)/uvmsd bench closed-loop --readme docs/closed-loop.md
 
+# mutation testing (docs/mutation.md): long (hours on 2 cores), resumable, not part of `test`;
+# MUTANTS="uvmsd.control.laws.*" limits it to some mutants
+mutate: $(STAMP)
+	nice -n 10 $(BIN)/mutmut run --max-children 2 $(MUTANTS)
+	$(BIN)/mutmut results --all true | $(BIN)/python tests/mutation_score.py --survivors
+
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) build *.egg-info mutants

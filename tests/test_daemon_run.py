@@ -7,9 +7,11 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import queue
 import signal
 import socket
 import subprocess
+import threading
 import time
 from pathlib import Path
 
@@ -62,16 +64,25 @@ def test_daemon_runs_a_mission_in_real_time_and_summarises(cfg):
 
 
 def test_control_thread_error_still_writes_the_safe_action(cfg):
+    """The abort path writes the configured safe action exactly: with ``damping``, ``-K qdot``
+    (clipped) at the last measured ``qdot``, which the last reads before the failure set to
+    known velocities so that it differs from zero torque."""
+    assert cfg.loop.safe_action == "damping" and cfg.loop.safe_damping > 0
     d = Daemon(_fast_cfg(cfg, priority=0), RunOptions(duration=5.0, telemetry=False,
                                                       signals=False))
     backend, writes, calls = d.backend, [], [0]
     read, write = backend.read, backend.write
+    qdot = np.array([0.3, -0.2, 0.1, -0.4, 0.5, -30.0])  # the last one beyond the clip
 
     def failing_read(t, dt):
         calls[0] += 1
         if calls[0] > 40:
             raise RuntimeError("driver died")
-        return read(t, dt)
+        meas = read(t, dt)
+        if calls[0] > 35:
+            meas = dataclasses.replace(meas, joints=dataclasses.replace(meas.joints,
+                                                                        qdot=qdot.copy()))
+        return meas
 
     def spy_write(t, dt, cmd):
         writes.append(cmd.tau_m.copy())
@@ -80,10 +91,10 @@ def test_control_thread_error_still_writes_the_safe_action(cfg):
     backend.read, backend.write = failing_read, spy_write
     s = d.run()
     assert s["exit_code"] == 1 and "driver died" in s["error"]
-    qdot = backend.actuators.qdot
     tau_max = d.model.tau_max
-    assert np.allclose(writes[-1], np.clip(-cfg.loop.safe_damping * qdot, -tau_max, tau_max),
-                       atol=1e-6) or np.all(writes[-1] == 0)
+    expected = np.clip(-cfg.loop.safe_damping * qdot, -tau_max, tau_max)
+    assert expected[5] == -tau_max[5] * np.sign(qdot[5])
+    np.testing.assert_array_equal(writes[-1], expected)
 
 
 def test_watchdog_is_fed_only_while_the_loop_ticks():
@@ -146,17 +157,19 @@ def test_notifier_paths_abstract_namespace_and_watchdog_pid(tmp_path):
 
 
 def test_daemon_notifies_ready_watchdog_status_stopping(cfg, tmp_path):
-    import threading
-
     s = _notify_socket(tmp_path / "n.sock")
     s.settimeout(0.5)
     got: list[str] = []
+    done = threading.Event()
 
-    def receive():  # blocks in recv: like systemd, never busy
+    def receive():  # blocks in recv: like systemd, never busy; a slow start-up is waited for
         while True:
             try:
                 got.append(s.recv(4096).decode())
-            except (TimeoutError, OSError):
+            except TimeoutError:
+                if done.is_set():  # the daemon has ended and nothing more came
+                    return
+            except OSError:
                 return
 
     receiver = threading.Thread(target=receive)
@@ -165,7 +178,8 @@ def test_daemon_notifies_ready_watchdog_status_stopping(cfg, tmp_path):
     d = Daemon(_fast_cfg(cfg, priority=0), RunOptions(duration=0.8, telemetry=False,
                                                       signals=False, environ=env))
     d.run()
-    receiver.join(5.0)
+    done.set()
+    receiver.join(10.0)
     s.close()
     ready = [i for i, m in enumerate(got) if m.startswith("READY=1")]
     assert ready, got
@@ -182,11 +196,49 @@ def _spawn(*args):
                         stderr=subprocess.PIPE)
 
 
+class _Log:
+    """The daemon's stderr, read line by line on a thread (select on a buffered text pipe can
+    miss a line already read ahead); ``wait`` for a line, ``text`` for all of it."""
+
+    def __init__(self, proc):
+        self.lines: queue.Queue[str] = queue.Queue()
+        self.seen: list[str] = []
+        self._reader = threading.Thread(target=self._read, args=(proc.stderr,), daemon=True)
+        self._reader.start()
+
+    def _read(self, stream) -> None:
+        for line in stream:
+            self.lines.put(line)
+
+    def wait(self, text: str, timeout: float = 30.0) -> str:
+        """The first new line that contains ``text`` (up to ``timeout`` s: generous for a
+        loaded machine; fails the test otherwise)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                line = self.lines.get(timeout=max(deadline - time.monotonic(), 1e-3))
+            except queue.Empty:
+                raise AssertionError(f"no {text!r} in the daemon's log within {timeout:g} s: "
+                                     f"{self.seen}") from None
+            self.seen.append(line)
+            if text in line:
+                return line
+
+    def text(self) -> str:
+        """Everything the daemon logged (after it ended)."""
+        self._reader.join(10.0)
+        while not self.lines.empty():
+            self.seen.append(self.lines.get())
+        return "".join(self.seen)
+
+
 def test_sigterm_stops_cleanly_with_exit_0():
     proc = _spawn("--mission", "demo")
-    time.sleep(0.3)
+    log = _Log(proc)
+    log.wait("to=TRACK")  # the mission has started
     proc.send_signal(signal.SIGTERM)
-    out, err = proc.communicate(timeout=30)
+    proc.wait(timeout=30)
+    out, err = proc.stdout.read(), log.text()
     assert proc.returncode == 0, err
     s = json.loads(out)
     assert s["stop_reason"] == "SIGTERM" and s["final_mode"] == "STOPPING"
@@ -196,10 +248,12 @@ def test_sigterm_stops_cleanly_with_exit_0():
 
 def test_second_signal_aborts_at_once_with_the_safe_action():
     proc = _spawn()
+    log = _Log(proc)
     proc.send_signal(signal.SIGINT)
-    time.sleep(0.05)  # two pending SIGINTs would merge into one
+    log.wait("to=STOPPING")  # the first one is handled (two pending would merge)
     proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=30)
+    proc.wait(timeout=30)
+    out, err = proc.stdout.read(), log.text()
     assert proc.returncode == 128 + signal.SIGINT, err
     s = json.loads(out)
     assert s["last_command_safe"] and s["stop_reason"] == "SIGINT"

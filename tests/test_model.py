@@ -151,14 +151,17 @@ def test_reference_sanity(seed):
 def test_mass_matrix_structure(seed):
     c = case(seed)
     d, M = c.data, c.data.M
-    close(M, M.T, rtol=1e-12)  # assembled symmetric up to round-off
+    # the lower triangle is mirrored from the upper one: both halves against the reference
+    # (summed there as J^T M J, never mirrored)
+    M_ref = c.ref.mass_matrix(c.q)
+    close(np.triu(M), np.triu(M_ref))
+    close(np.tril(M), np.tril(M_ref))
     np.linalg.cholesky(M)  # positive definite
     assert np.linalg.eigvalsh(M)[0] > 0
     # partition views (Eq. 46) are views of M and reassemble it
     for block in (d.M11, d.M12, d.M22):
         assert np.shares_memory(block, d.M)
     assert np.shares_memory(d.h1, d.h) and np.shares_memory(d.h2, d.h)
-    # (M is symmetric to round-off only: the added-mass sum J^T M_A J is not symmetrized)
     close(np.block([[d.M11, d.M12], [d.M12.T, d.M22]]), M, rtol=1e-12)
     np.testing.assert_array_equal(np.concatenate([d.h1, d.h2]), d.h)
     # Eq. 36: M11 = M_v + M_s(q); M_v = the vehicle's own rigid + added inertia (reference)
@@ -173,6 +176,21 @@ def test_mass_matrix_structure(seed):
         for b, J in zip(c.ref.bodies[1:], c.ref.link_jacobians(c.q)[1:], strict=True)
     )
     close(mb.M_s, M_s, scale=np.abs(mb.M_v).max())
+
+
+def test_damped_pinv_is_the_svd_filter():
+    """``A^T (A A^T + l^2 I)^-1 = V diag(s / (s^2 + l^2)) U^T`` (Eq. 10) for a wide and a tall
+    ``A``, the default ``l = 1e-3`` on a nearly singular one (where it matters)."""
+    rng = np.random.default_rng(5)
+    for shape, damping in (((3, 6), 0.3), ((6, 4), 0.05)):
+        A = rng.normal(size=shape)
+        U, s, Vt = np.linalg.svd(A, full_matrices=False)
+        expected = Vt.T @ np.diag(s / (s**2 + damping**2)) @ U.T
+        close(terms.damped_pinv(A, damping), expected, rtol=1e-10)
+    A = rng.normal(size=(3, 6))
+    A[2] = A[1] + 1e-4 * rng.normal(size=6)  # sigma_min ~ 1e-4 < 1e-3
+    U, s, Vt = np.linalg.svd(A, full_matrices=False)
+    close(terms.damped_pinv(A), Vt.T @ np.diag(s / (s**2 + 1e-6)) @ U.T, rtol=1e-8)
 
 
 # ------------------------------------------------------------------ Coriolis (Theorem 1)
