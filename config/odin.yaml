@@ -2,7 +2,7 @@
 #
 # Read with `uvmsd check-config config/odin.yaml`. Every key is checked: an unknown or misspelt
 # key is an error, and every problem is reported as `FILE:LINE: key.path: expected ..., found ...`.
-# Units are SI, angles in radians. Frames (DESIGN.md §2): inertial NED; vehicle body frame FRD
+# Units are SI, angles in radians. Frames (docs/conventions.md): inertial NED; vehicle body frame FRD
 # at the sphere's centre (x forward, y right, z down). Vectors are lists; a 3x3 or 6x6 matrix is
 # a list of rows, or just its diagonal (3 or 6 numbers). Keys marked "default" may be omitted.
 #
@@ -194,7 +194,7 @@ control:
   controller: two_time_scale      # two_time_scale | no_damping | fixed_base (default two_time_scale)
   # u_slow (Eqs. 64-65) damps the translation only: ODIN's rotation is overdamped (CG 5 cm below
   # CB, 130 N m s/rad) and the arm's coupling to yaw is tiny, while translation has no restoring
-  # force at all (DESIGN.md 6b).
+  # force at all (docs/physics.md).
   damp_dofs: [u, v, w]
   K_d: [1, 1, 1, 1, 1, 1]         # 1/s, Eq. 65 (docs/closed-loop.md's arm-swing sweep shows the trade)
   u_slow_limit: 20.0              # rad/s^2
@@ -247,7 +247,7 @@ backend:
     target_component: 1           # autopilot component id, 0..255 (default 1)
     source_system: 1              # our system id, 1..255 (default 1, the vehicle's)
     source_component: 191         # our component id (default 191, MAV_COMP_ID_ONBOARD_COMPUTER)
-  # CAN joints in MIT mode (DESIGN.md §7). Unused while kind is sim; with kind hardware there
+  # CAN joints in MIT mode (docs/protocols.md). Unused while kind is sim; with kind hardware there
   # must be one joint per manipulator link, in the same order.
   can:
     buses:

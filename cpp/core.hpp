@@ -1,5 +1,5 @@
 // The compiled core of uvmsd: the per-tick numerics of the UVMS model (paper Eqs. 25, 36-47,
-// 53; DESIGN.md section 2) and the plant's integrator on Pinocchio's C++ API.
+// 53; docs/conventions.md) and the plant's integrator on Pinocchio's C++ API.
 //
 // This header carries only Eigen: Pinocchio's types sit behind `Rigid` / `RigidData` (defined
 // in model.cpp), so the bindings compile without Pinocchio's templates.

@@ -1,5 +1,5 @@
 // The whole-system dynamics M(q) mu_dot + h(eta, q, mu) = tau (paper Eqs. 25, 36-47, 53) on
-// Pinocchio, with hydrodynamics on every body (DESIGN.md section 2).
+// Pinocchio, with hydrodynamics on every body (docs/conventions.md).
 //
 // Per body k with a 6x6 added mass M_A and damping at its centre of buoyancy (CB), J_k the LOCAL
 // Jacobian of the CB frame (v_k = J_k mu, body axes) and v_r = v_k - u_k the twist relative to

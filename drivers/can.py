@@ -1,4 +1,4 @@
-"""CAN joints in MIT mode (DESIGN.md §7): the codec, the bus load, the DBC and the joint driver.
+"""CAN joints in MIT mode (docs/protocols.md): the codec, the bus load, the DBC, the joint driver.
 
 Frames (11-bit ids, big-endian bit packing, every field mapped linearly over its configured
 ``[min, max]``: ``x = min + raw (max - min) / (2^bits - 1)``):
@@ -108,7 +108,7 @@ def float_to_uint(x: float, lo: float, hi: float, bits: int) -> int:
 
 
 def uint_to_float(raw: int, lo: float, hi: float, bits: int) -> float:
-    """``lo + raw (hi - lo) / (2^bits - 1)`` (DESIGN.md §7)."""
+    """``lo + raw (hi - lo) / (2^bits - 1)`` (docs/protocols.md)."""
     return lo + raw * (hi - lo) / ((1 << bits) - 1)
 
 
@@ -263,7 +263,7 @@ def dbc_text(can_cfg: Any) -> str:
             lo, hi = (float(x) for x in getattr(j, field))
             lines.append(_dbc_signal(f"{field}_{i + 1}_reply", reply_starts[field], bits, lo,
                                      hi, units[field], f"m{j.node_id}"))
-    lines += ["", 'CM_ "MIT-mode joints of uvmsd (DESIGN.md section 7). Special commands on a '
+    lines += ["", 'CM_ "MIT-mode joints of uvmsd (docs/protocols.md). Special commands on a '
               'node id: FFFFFFFFFFFFFFFC enter motor mode, FD exit, FE set zero.";', ""]
     return "\n".join(lines)
 
@@ -496,8 +496,10 @@ class BusLink:
             if failed is None:
                 continue
             bus, exc = failed
-            # python-can puts a whole traceback into some messages: its first line says it
-            log.error("CAN bus %s failed: %s", self.name, (str(exc).splitlines() or [""])[0])
+            # python-can appends a whole traceback to some messages (on their first line too:
+            # "Failed to receive: ...  Traceback (most recent call last): ..."): keep what it says
+            reason = str(exc).split("Traceback (most recent call last)")[0].strip()
+            log.error("CAN bus %s failed: %s", self.name, (reason.splitlines() or [""])[0])
             if self._on_failure is not None:
                 self._on_failure(exc)
             self._retire(bus)

@@ -23,7 +23,7 @@ Stamps are ``time.monotonic()`` seconds of the moment the autopilot measured the
 autopilot's boot time mapped onto the local clock by the smallest observed transport delay
 (:class:`ClockSync`), never later than the arrival.
 
-MANUAL_CONTROL (DESIGN.md §7): x, y, r in -1000..1000, z in 0..1000 with 500 neutral (ArduSub's
+MANUAL_CONTROL (docs/protocols.md): x, y, r in -1000..1000, z in 0..1000 with 500 neutral (ArduSub's
 throttle; up is positive, so ``z = 500 - 500 Z / Z_max`` for a body-FRD force ``Z``), pitch and
 roll on the ``s``/``t`` extensions, each axis scaled by ``max_wrench`` (the wrench of a full
 axis).

@@ -1,4 +1,4 @@
-"""A loopback CAN bus for machines without SocketCAN: a socketcand-protocol hub (DESIGN.md §7).
+"""A loopback CAN bus for machines without SocketCAN: a socketcand-protocol hub (docs/protocols.md).
 
 Every TCP client speaks the socketcand ASCII protocol as python-can's ``socketcand`` interface
 does: the hub greets with ``< hi >``; ``< open CHANNEL >`` and ``< rawmode >`` are answered

@@ -2,7 +2,7 @@
 
 Both are wrenches ``[F; M]`` at the body origin in inertial (NED) axes, functions of time only
 (so they do not depend on the plant step); the backend rotates them into body axes. The ocean
-current is not here: it is part of the plant (``environment.current``, DESIGN.md section 2).
+current is not here: it is part of the plant (``environment.current``, docs/conventions.md).
 
 Wave: ``F(t) = F_0 cos(2 pi t / T) d`` along the unit ``d``. Its impulse over every period is
 zero, and a passive vehicle of effective mass ``m`` (rigid + added) starting at rest at

@@ -1,7 +1,7 @@
 """The simulated ODIN plant: Pinocchio configuration + ``mu``, integrated at >= 1 kHz.
 
 Dynamics: the full model of :mod:`uvmsd.model` (Eq. 25, ``M(q) mu_dot + h(eta, q, mu) = tau``
-with buoyancy, added mass, damping and the ocean current, DESIGN.md section 2), the same
+with buoyancy, added mass, damping and the ocean current, docs/conventions.md), the same
 assembly as the controller's (:func:`uvmsd.model.forward_dynamics`: :func:`uvmsd.model.dynamics`
 without the controller-only parts of :func:`uvmsd.model.evaluate`, then Pinocchio's tree-sparse
 Cholesky of ``M``). The tests check it against the independent reference model.

@@ -1,4 +1,4 @@
-"""Random plants for physics tests: YAML text in the DESIGN.md section 3 schema, seeded.
+"""Random plants for physics tests: YAML text in the docs/config.md schema, seeded.
 
 ``plant_yaml(seed, ...)`` writes a vehicle and ``n`` links with random DH rows, masses, CG/CB
 offsets, inertias (SPD, triangle inequality), 6x6 symmetric PSD added mass and damping on every

@@ -1,4 +1,4 @@
-"""An independent reference implementation of the UVMS model of DESIGN.md section 2 (test-only).
+"""An independent reference implementation of the UVMS model of docs/conventions.md (test-only).
 
 Plain numpy, written for reading, not speed; it shares no code with ``uvmsd.model`` and does
 not use Pinocchio. Conventions (the contract):

@@ -1,4 +1,4 @@
-"""`uvmsd bench tick --json`: one object with the contract's fields (DESIGN.md section 4)."""
+"""`uvmsd bench tick --json`: one object with the contract's fields (docs/cli.md)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The command line: --help everywhere, check-config, model (the DESIGN.md section 4 contract)."""
+"""The command line: --help everywhere, check-config, model (the docs/cli.md contract)."""
 
 from __future__ import annotations
 

@@ -156,6 +156,7 @@ def test_check_config_checks_the_shipped_and_named_files_against_the_plant(files
     plant.write_text(f"extends: {DEFAULT_CONFIG}\nmanipulator:\n  links:\n"
                      "    - {dh: {a: 0.1}, mass: 1.0, inertia: [0.01, 0.01, 0.01]}\n"
                      "    - {dh: {a: 0.1}, mass: 1.0, inertia: [0.01, 0.01, 0.01]}\n"
+                     "postures: {home: [0.0, 0.5], stow: [0.0, -0.5]}\n"
                      "backend: {kind: sim, can: {joints: []}}\n")
     assert main(["check-config", str(plant)]) == 1
     err = capsys.readouterr().err.splitlines()

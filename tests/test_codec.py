@@ -1,4 +1,4 @@
-"""The MIT-mode CAN codec against frames written out by hand (DESIGN.md section 7), socket-free.
+"""The MIT-mode CAN codec against frames written out by hand (docs/protocols.md), socket-free.
 
 The round-trip tests (tests/test_can.py, tests/test_fuzz.py) hold for any consistent pair of
 encoder and decoder; these golden frames pin the byte layout and the scaling themselves.

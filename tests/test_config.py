@@ -390,7 +390,7 @@ def test_arbitrary_text_raises_only_config_error(text: str) -> None:
 
 
 def test_volume_defaults_to_no_buoyancy_when_absent():
-    """Hydrostatic keys default sensibly (DESIGN.md 3): a body without a volume has none."""
+    """Hydrostatic keys default sensibly (docs/config.md): a body without a volume has none."""
     cfg = parse_config(
         "vehicle: {mass: 10, inertia: [1, 1, 1]}\n"
         "manipulator: {links: [{dh: {a: 0.1}, mass: 1, inertia: [0.01, 0.01, 0.01]}]}\n",

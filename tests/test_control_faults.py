@@ -65,7 +65,8 @@ def test_a_non_finite_slow_tick_zeroes_the_held_terms(model, passive):
     data = _data(model, est)
     ref = ToolReference(p=data.p_e.copy(), R=data.R_e.copy())
     s = ControlSettings(K_v=(0.0 if passive else 40.0,) * 6, eta_d_source="setpoint",
-                        eta_d=(0.0,) * 6)  # the vehicle off its setpoint: tau_v != 0
+                        eta_d=(0.0,) * 6,  # the vehicle off its setpoint: tau_v != 0
+                        u_slow_gate_on=0.0, u_slow_gate_off=0.0)  # u_slow on (Eq. 57's gate open)
     c = make_controller("two_time_scale", model, s)
     c.reset(est, ref)
     c.update_slow(0.0, est, data)

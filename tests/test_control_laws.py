@@ -21,6 +21,8 @@ from uvmsd.model.kinematics import J_v
 
 Q_NOMINAL = np.array([0.1, 1.8, 1.0, 1.3, 1.3, -1.0])
 
+ALWAYS_ON = {"u_slow_gate_on": 0.0, "u_slow_gate_off": 0.0}  # Eq. 57's gate open: u_slow on
+
 
 def _with_singular_values(s, rng):
     """``A = diag(s) V^T`` (3 x 6; ``U = I`` keeps an exact zero singular value exact)."""
@@ -95,16 +97,17 @@ def test_u_slow_without_the_hull_drag_on_a_plant_with_current():
     for drag in (True, False):
         s = ControlSettings(u_slow_drag=drag, u_slow_static=True, u_slow_limit=1e6,
                             coupling_threshold=1e-9, damping=1e-9, friction_coulomb=0.0,
-                            friction_viscous=0.0)
+                            friction_viscous=0.0, **ALWAYS_ON)
         c = make_controller("two_time_scale", model, s)
         c.reset(est, ref)
         c.update_slow(0.0, est, data)
         assert c.fault_count == 0, c.last_fault
         outs[drag] = c.u_slow.copy()
+    # Eq. 64 on accelerations: (M11^-1 M12)[dofs] u_slow = -(nu_dot_ref + M11^-1 h1')[dofs]
     dofs = list(ControlSettings().damp_indices(6))
-    diff = data.M12[dofs] @ (outs[False] - outs[True])
-    np.testing.assert_allclose(diff, vehicle_drag(model, data, est.nu)[dofs], rtol=1e-6,
-                               atol=1e-9)
+    diff = data.M11_inv_M12[dofs] @ (outs[False] - outs[True])
+    drag_accel = np.linalg.solve(data.M11, vehicle_drag(model, data, est.nu))
+    np.testing.assert_allclose(diff, drag_accel[dofs], rtol=1e-6, atol=1e-9)
 
 
 def test_paper_law_first_tick_predicts_with_zero_joint_acceleration():
@@ -196,7 +199,7 @@ def test_slow_overflow_is_a_non_finite_result_not_a_warning():
     import warnings
 
     model, est, data = _odin()
-    c = make_controller("two_time_scale", model, ControlSettings())
+    c = make_controller("two_time_scale", model, ControlSettings(**ALWAYS_ON))
     c.reset(est, ToolReference(p=data.p_e.copy(), R=data.R_e.copy()))
     huge = dataclasses.replace(est, nu=np.full(6, 1e200))
     with warnings.catch_warnings():
@@ -206,17 +209,18 @@ def test_slow_overflow_is_a_non_finite_result_not_a_warning():
 
 
 def test_controllability_needs_full_rank_and_the_margin():
-    from uvmsd.control.laws import controllability
+    from uvmsd.control.laws import controllability, slow_authority
 
     model, est, data = _odin()
-    margin, ok = controllability(data, (0, 1, 2), 0.0)
+    A = slow_authority(data, (0, 1, 2), 1.0)
+    margin, ok = controllability(A, 0.0)
     assert margin.holds and ok
-    assert controllability(data, (0, 1, 2), margin.sigma_min)[1]  # at the margin: enough
-    assert not controllability(data, (0, 1, 2), margin.sigma_min * 1.001)[1]
+    assert controllability(A, margin.sigma_min)[1]  # at the margin: enough
+    assert not controllability(A, margin.sigma_min * 1.001)[1]
     four = build_model(random_plant(3, 4))  # 4 joints cannot move 6 vehicle DOF
     d4 = evaluate(four, ModelData(four), configuration(np.zeros(6), np.full(4, 0.3)),
                   np.zeros(four.nv))
-    margin4, ok4 = controllability(d4, (0, 1, 2, 3, 4, 5), 0.0)
+    margin4, ok4 = controllability(slow_authority(d4, (0, 1, 2, 3, 4, 5), 1.0), 0.0)
     assert not margin4.holds and not ok4  # even with no margin asked
 
 
@@ -226,7 +230,7 @@ def test_u_slow_static_part_saturation_count_and_the_6d_task():
     model, est, data = _odin()
     ref = ToolReference(p=data.p_e.copy(), R=data.R_e.copy())
     base = dict(u_slow_limit=1e6, coupling_threshold=1e-9, damping=1e-9,
-                friction_coulomb=0.0, friction_viscous=0.0)
+                friction_coulomb=0.0, friction_viscous=0.0, **ALWAYS_ON)
     held = {}
     for static in (True, False):
         c = make_controller("two_time_scale", model, ControlSettings(u_slow_static=static,
@@ -235,9 +239,11 @@ def test_u_slow_static_part_saturation_count_and_the_6d_task():
         c.update_slow(0.0, est, data)
         held[static] = c.u_slow.copy()
     dofs = list(ControlSettings().damp_indices(6))
-    np.testing.assert_allclose(data.M12[dofs] @ (held[True] - held[False]), -data.g[:6][dofs],
-                               rtol=1e-6, atol=1e-9)
-    c = make_controller("two_time_scale", model, ControlSettings(u_slow_limit=1e-3))
+    g1_accel = np.linalg.solve(data.M11, data.g[:6])  # Eq. 64 on accelerations
+    np.testing.assert_allclose(data.M11_inv_M12[dofs] @ (held[True] - held[False]),
+                               -g1_accel[dofs], rtol=1e-6, atol=1e-9)
+    c = make_controller("two_time_scale", model,
+                        ControlSettings(u_slow_limit=1e-3, **ALWAYS_ON))
     c.reset(est, ref)
     for k in range(3):
         c.update_slow(0.02 * k, est, data)

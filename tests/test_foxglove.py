@@ -466,8 +466,13 @@ def test_the_run_summary_counts_the_gate_rejections_of_client_commands(tmp_path:
             proc.wait()
     assert proc.returncode == 0, err[-2000:]
     summary = json.loads(out.strip().splitlines()[-1])
-    assert summary["refused_commands"] == 1
     (path,) = (tmp_path / "records").glob("*.mcap")
+    events = [json.loads(m.data) for m in read_messages(path) if m.topic == "/events"]
+    # the daemon may refuse the valid hold itself (e.g. while it homes the arm at start): the
+    # summary counts its refusals and the gate's one rejection
+    refused_by_daemon = [e for e in events if e["kind"] == "command_refused"]
+    assert all(e["id"] == "good" and e["reason"] for e in refused_by_daemon), refused_by_daemon
+    assert summary["refused_commands"] == 1 + len(refused_by_daemon)
     verdicts = [json.loads(m.data) for m in read_messages(path) if m.topic == "/commands"]
     assert [(v["id"], v["accepted"], v["via"]) for v in verdicts] == [
         ("bad", False, "foxglove"), ("good", True, "foxglove")]

@@ -1,4 +1,4 @@
-"""Physics tests of ``uvmsd.model`` (DESIGN.md section 2) on random plants.
+"""Physics tests of ``uvmsd.model`` (docs/conventions.md) on random plants.
 
 Two kinds of check: agreement with the independent numpy implementation in
 ``tests/reference_model.py`` (same contract, no shared code, no Pinocchio), and structural
@@ -205,7 +205,7 @@ def test_coriolis_theorem_1(seed):
     S = M_dot - 2 * C
     close(S + S.T, np.zeros_like(S), rtol=FD_RTOL, scale=scale)  # M_dot - 2C skew-symmetric
     close(C + C.T, M_dot, rtol=FD_RTOL)  # M_dot = C + C^T
-    # still water: h = C mu + D mu + g exactly (DESIGN.md section 2)
+    # still water: h = C mu + D mu + g exactly (docs/conventions.md)
     D = terms.damping_matrix(c.model, c.data, c.mu)
     close(C @ c.mu + D @ c.mu + c.data.g, c.data.h)
 

@@ -1,4 +1,4 @@
-"""The `uvmsd` command line (DESIGN.md section 4): one sub-command per module of
+"""The `uvmsd` command line (docs/cli.md): one sub-command per module of
 :mod:`uvmsd.commands`, discovered at start-up."""
 
 from __future__ import annotations

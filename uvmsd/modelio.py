@@ -1,4 +1,4 @@
-"""`uvmsd model`: the model terms of a list of states as JSON (DESIGN.md section 4 contract)."""
+"""`uvmsd model`: the model terms of a list of states as JSON (docs/cli.md contract)."""
 
 from __future__ import annotations
 

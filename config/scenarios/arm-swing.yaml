@@ -1,7 +1,7 @@
 # arm-swing: a large, fast fore-and-aft swing of the tool (0.2 m at 0.5 Hz) that pushes the
 # passive vehicle around (surge and pitch). This is where the paper's active damping (u_slow, Eqs. 64-66)
 # can act: it cancels the vehicle motion that the arm's own motion causes, within the arm's
-# travel (DESIGN.md 6b: the arm cannot change the total momentum).
+# travel (docs/physics.md: the arm cannot change the total momentum).
 purpose: large fast arm swing pushing the passive vehicle; the active damping trade
 duration: 14.0
 seed: 3

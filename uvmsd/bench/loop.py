@@ -35,7 +35,7 @@ HELP = "the daemon in real time at 500 Hz and 1 kHz with telemetry vs a bare sle
 
 def bare_sleep_loop(rate_hz: float, seconds: float) -> np.ndarray:
     """Wake-up errors (us) of a plain ``time.sleep`` loop on absolute deadlines, run on a fresh
-    thread with the default policy (the baseline of DESIGN.md section 6)."""
+    thread with the default policy (the baseline of docs/daemon.md)."""
     out: list[np.ndarray] = []
 
     def body() -> None:

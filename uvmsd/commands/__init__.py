@@ -1,4 +1,4 @@
-"""One module per `uvmsd` sub-command (DESIGN.md section 4).
+"""One module per `uvmsd` sub-command (docs/cli.md).
 
 Each module defines ``NAME`` (the command), ``HELP`` (one line), ``add_arguments(parser)`` and
 ``main(args) -> int``; :mod:`uvmsd.cli` discovers them, so a new command is a new module.

@@ -1,4 +1,4 @@
-"""`uvmsd model -c FILE --state STATE.json`: model terms as JSON (DESIGN.md section 4)."""
+"""`uvmsd model -c FILE --state STATE.json`: model terms as JSON (docs/cli.md)."""
 
 from __future__ import annotations
 

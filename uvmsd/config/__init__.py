@@ -1,4 +1,4 @@
-"""Strict typed YAML configuration (DESIGN.md §3).
+"""Strict typed YAML configuration (docs/config.md).
 
 ``load_config(path)`` reads a file into a frozen :class:`Config`; every problem in the file is
 reported at once in a :class:`~uvmsd.errors.ConfigError`, one line each:

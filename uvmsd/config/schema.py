@@ -1,6 +1,6 @@
-"""The configuration schema (DESIGN.md §3): one frozen dataclass per YAML section.
+"""The configuration schema (docs/config.md): one frozen dataclass per YAML section.
 
-Frames and units follow DESIGN.md §2: SI, radians, body frame FRD at the vehicle origin, NED
+Frames and units follow docs/conventions.md: SI, radians, body frame FRD at the vehicle origin, NED
 inertial frame, standard DH for the arm. Adding a section = writing a ``@section`` class here
 and a field for it in its parent.
 """
@@ -105,7 +105,7 @@ class Environment(Section):
 
 @section
 class Body(Section):
-    """Rigid body with hydrostatics and hydrodynamics (DESIGN.md §2), in its own frame.
+    """Rigid body with hydrostatics and hydrodynamics (docs/conventions.md), in its own frame.
 
     Inertia is about the centre of gravity; added mass and damping are at the centre of
     buoyancy, body axes. Damping wrench: ``(D_lin + D_quad * |v|) * v`` elementwise.
@@ -116,7 +116,7 @@ class Body(Section):
     inertia: np.ndarray = array(
         3, 3, diagonal=True, check=_spd_inertia, unit="kg m^2", doc="about the CG, body axes"
     )
-    # a hydrostatic key: absent = no buoyancy (DESIGN.md 3), but a volume written must be > 0
+    # a hydrostatic key: absent = no buoyancy (docs/config.md), but a volume written must be > 0
     volume: float = param(0.0, gt=0, unit="m^3", doc="displaced volume (default: none)")
     center_of_buoyancy: np.ndarray = array(3, default=0.0, unit="m")
     added_mass: np.ndarray = array(
@@ -294,7 +294,7 @@ class CanBus(Section):
 
 @section
 class CanJoint(Section):
-    """One MIT-mode joint node: ranges map the packed integers linearly (DESIGN.md §7)."""
+    """One MIT-mode joint node: ranges map the packed integers linearly (docs/protocols.md)."""
 
     bus: str = param(doc="name of a backend.can.buses entry")
     node_id: int = param(ge=0, le=255, doc="command arbitration id; byte 0 of its replies")
@@ -358,7 +358,7 @@ class BackendConfig(Section):
 
 @section
 class Config(Section):
-    """A whole uvmsd configuration file (DESIGN.md §3)."""
+    """A whole uvmsd configuration file (docs/config.md)."""
 
     name: str = param("odin", doc="zenoh key prefix and MCAP file stem")
     environment: Environment = param(factory=Environment)

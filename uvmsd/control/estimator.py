@@ -1,4 +1,4 @@
-"""The vehicle state between vehicle messages (DESIGN.md section 6).
+"""The vehicle state between vehicle messages (docs/daemon.md).
 
 Attitude (roll, pitch, yaw and the body rates ``p q r``, ~20 Hz) and position (NED ``x y z``
 and the body velocity ``u v w``, ~10 Hz) arrive as separate messages with their own stamps,

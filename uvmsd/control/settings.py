@@ -174,7 +174,7 @@ class ControlSettings:
     """Whether ``u_slow`` (Eq. 64) also cancels the static part ``g1`` of ``h1`` (weight and
     buoyancy moments of the arm on the vehicle). Off by default: ``g1`` is a constant wrench
     the arm can only answer with a constant acceleration, which drives it into its limits
-    (DESIGN.md section 6b); the vehicle's own hydrostatics carry it instead."""
+    (docs/physics.md); the vehicle's own hydrostatics carry it instead."""
 
     u_slow_drag: bool = False
     """Whether ``u_slow`` (Eq. 64) also cancels the hull's own damping ``D_v(nu) nu`` (part of

@@ -1,7 +1,7 @@
 """One control tick, shared by the lock-step closed loop (`uvmsd sim`) and the daemon.
 
 ``ControlStep`` owns what a tick needs (the controller, the vehicle estimator, the model's
-working data) and runs the fast-tick sequence of DESIGN.md section 6: estimate the vehicle
+working data) and runs the fast-tick sequence of docs/daemon.md: estimate the vehicle
 (held or predicted between vehicle messages) -> evaluate the model once at the estimate ->
 the slow task when due (``u_slow``, ``tau_v`` held between slow ticks, Eqs. 59-66) -> the fast
 task -> the command. It knows nothing of clocks, threads or modes: the caller passes the time,

@@ -1,4 +1,4 @@
-"""Build the immutable UVMS model from a plant description (DESIGN.md sections 2-3).
+"""Build the immutable UVMS model from a plant description (docs/conventions.md, docs/config.md).
 
 The rigid multibody system goes to Pinocchio: a free-flyer root whose velocity is the body-fixed
 ``nu`` (Pinocchio's free-flyer velocity is the body twist in body axes) and one revolute joint per

@@ -4,7 +4,7 @@ controller's hot path).
 
 Per body i with a 6x6 added mass ``M_A`` and damping at its centre of buoyancy (CB), ``J_i`` the
 local body Jacobian of the CB frame (``v_i = J_i mu``, body axes) and ``v_r`` the twist relative
-to the water (DESIGN.md section 2):
+to the water (docs/conventions.md):
 
     M  = M_RB(q) + sum_i J_i^T M_A,i J_i
     h  = C_RB mu + g_RB + g_buoyancy

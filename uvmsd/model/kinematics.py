@@ -1,6 +1,6 @@
 """Vehicle kinematics: Euler ZYX attitude, the vehicle Jacobian ``J_v`` (Eq. 1), DH transforms.
 
-Conventions (DESIGN.md section 2): NED inertial frame, FRD body frame,
+Conventions (docs/conventions.md): NED inertial frame, FRD body frame,
 ``eta = [x, y, z, roll, pitch, yaw]`` with ``R = Rz(yaw) Ry(pitch) Rx(roll)`` (inertial <- body),
 ``nu = [u, v, w, p, q, r]`` body-fixed. Pinocchio's free-flyer stores ``[x y z qx qy qz qw]``.
 """

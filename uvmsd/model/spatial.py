@@ -46,7 +46,7 @@ def crf(v: np.ndarray) -> np.ndarray:
     """Force cross-product operator ``crf(v) = -crm(v)^T``: ``crf(v) f = v x* f``.
 
     ``crf(v) M v`` is the Kirchhoff / Newton-Euler velocity term ``[w x p1; v x p1 + w x p2]``
-    with ``p = M v`` (DESIGN.md section 2).
+    with ``p = M v`` (docs/conventions.md).
     """
     return -crm(v).T
 

@@ -118,7 +118,7 @@ def _hydro_velocities(model: UvmsModel, data: ModelData, mu: np.ndarray) -> np.n
 def coriolis_matrix(model: UvmsModel, data: ModelData, qpin: np.ndarray, mu: np.ndarray):
     """``C(q, mu)`` with ``M_dot = C + C^T`` (Theorem 1, Eqs. 20-21), rigid plus added mass.
 
-    Per body (DESIGN.md section 2): ``J^T (M_A J_dot + 1/2 (crf(v) M_A + M_A crm(v)
+    Per body (docs/conventions.md): ``J^T (M_A J_dot + 1/2 (crf(v) M_A + M_A crm(v)
     + crf_bar(M_A v))) J``; the ``crf_bar`` term is the paper's ``A'`` (Eq. 15). Velocities are
     absolute: with a current, ``h`` also holds the relative-flow terms (see dynamics module).
     """

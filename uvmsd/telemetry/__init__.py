@@ -1,4 +1,4 @@
-"""Telemetry and recording, off the control process's GIL (DESIGN.md sections 6-7).
+"""Telemetry and recording, off the control process's GIL (docs/telemetry.md, docs/protocols.md).
 
 The control thread writes one fixed-size record per fast tick into a shared-memory ring
 (:meth:`TelemetryLink.claim` / :meth:`TelemetryLink.commit`) and passes events, status and

@@ -19,7 +19,7 @@ _SQUARE = ("R_e", "R_d")  # stored as 9 numbers (rows), sent as 3x3
 def state_dtype(n: int) -> np.dtype:
     """The numpy structured dtype of one fast-tick record for an arm of ``n`` joints.
 
-    Fields (NED inertial frame, body FRD, SI units, radians; DESIGN.md section 2): ``t`` loop
+    Fields (NED inertial frame, body FRD, SI units, radians; docs/conventions.md): ``t`` loop
     time (s), ``mode`` (the daemon's code), ``flags`` (bit field), ``eta`` (6, m and rad),
     ``nu`` (6, m/s and rad/s), ``q`` (n, rad), ``qdot`` (n, rad/s), ``tau_m`` (n, N m),
     ``tau_v`` (6, N and N m), ``p_e`` (3, m), ``R_e`` (9, rows of NED <- tool), ``p_d`` (3, m),

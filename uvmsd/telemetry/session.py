@@ -13,7 +13,7 @@ TOPICS = ("state", "timing", "status", "events")
 
 
 def keys(name: str) -> dict[str, str]:
-    """The key expressions of vehicle ``name`` (DESIGN.md section 7)."""
+    """The key expressions of vehicle ``name`` (docs/protocols.md)."""
     base = f"uvms/{name}"
     return {
         "state": f"{base}/state",
