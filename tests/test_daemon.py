@@ -560,3 +560,18 @@ def test_loop_config_checks_the_stop_time(tmp_path):
     with pytest.raises(ConfigError) as e:
         parse_config(text, "x.yaml")
     assert "loop.stop.ramp_s" in str(e.value) and "0.5" in str(e.value)
+
+
+def test_the_u_slow_gate_switching_is_an_event(cfg, model):
+    """Eq. 57's gate: on ODIN + Bravo (margin ~0.003 m/rad < u_slow_gate_on 0.05) u_slow stays
+    off and no event is sent; with the gate open (thresholds 0) the first slow tick switches it
+    on, once, with a ``u_slow_gate`` event carrying the margin."""
+    def gate_events(control):
+        rig = Rig(dataclasses.replace(cfg, control=control), model).to_hold()
+        rig.run(100)
+        return [e for e in rig.tick.events if e[1] == "u_slow_gate"]
+
+    assert gate_events(cfg.control) == []
+    (event,) = gate_events(dataclasses.replace(cfg.control, u_slow_gate_on=0.0,
+                                               u_slow_gate_off=0.0))
+    assert event[2]["active"] is True and 0.0 < event[2]["margin_m_per_rad"] < 0.05

@@ -97,7 +97,10 @@ class FaultRig:
                                         joint_timeout_ticks=joint_timeout_ticks)
         self.cfg = load_config(self.config)
         self.keys = keys(self.cfg.name)
-        self.tau_max = np.asarray(build_model(self.cfg.plant).tau_max, float)
+        model = build_model(self.cfg.plant)
+        self.tau_max = np.asarray(model.tau_max, float)
+        self.q_limits = (np.asarray(model.q_min, float), np.asarray(model.q_max, float))
+        self.hold_omega = math.sqrt(self.cfg.loop.joint_hold.stiffness)  # 1/s
         joints = self.cfg.backend.can.joints
         self.mit_quantum = np.array([(j.torque[1] - j.torque[0]) / 4095.0 for j in joints])
         self.node_ids = [j.node_id for j in joints]
@@ -261,6 +264,7 @@ class Observed:
     hub: dict[str, int] = field(default_factory=dict)  # counter increments in the window
     proxy: dict[str, int] = field(default_factory=dict)
     q_dev_rad: float = math.nan  # HOLD after a reset: largest |q - q where the reset found it|
+    # beyond the hold's stopping distance (see observe)
     timeline: list[tuple[int, dict]] = field(default_factory=list)  # (log ns, event)
 
     @property
@@ -273,9 +277,16 @@ def _deltas(before: dict, after: dict) -> dict[str, int]:
             if isinstance(after[k], int) and not isinstance(after[k], bool)}
 
 
-def observe(record_dir: Path, windows: list[tuple[str, int, int]], tau_max: np.ndarray
+def observe(record_dir: Path, windows: list[tuple[str, int, int]], tau_max: np.ndarray,
+            q_limits: tuple[np.ndarray, np.ndarray], hold_omega: float
             ) -> tuple[list[Observed], float]:
-    """Slice the run's MCAP files into the phase windows; also the run's largest |tau|/tau_max."""
+    """Slice the run's MCAP files into the phase windows; also the run's largest |tau|/tau_max.
+
+    A joint hold after a reset is measured from where the reset found the arm, brought into
+    ``q_limits`` (rad; the simulated joints have no stops, and a reset moves a joint found
+    beyond its limit back inside), less the stopping distance of the hold (critically damped
+    at ``hold_omega``, 1/s: a joint found moving at ``qdot`` stops ``|qdot| / (e omega)``
+    further on, whatever the hold does within its gains)."""
     from ..telemetry.recorder import read_messages
 
     obs = [Observed(name, t0, t1) for name, t0, t1 in windows]
@@ -303,7 +314,7 @@ def observe(record_dir: Path, windows: list[tuple[str, int, int]], tau_max: np.n
             o = obs[i]
             if m.topic == "/state":
                 rows[i].append((m.log_time, d["mode"], d["flags"], d["ee_error"], ratio,
-                                d["compute_us"], d["q"]))
+                                d["compute_us"], d["q"], d["qdot"]))
             elif m.topic == "/events":
                 o.events[d.get("kind", "")] += 1
                 o.timeline.append((m.log_time, d))
@@ -342,7 +353,11 @@ def observe(record_dir: Path, windows: list[tuple[str, int, int]], tau_max: np.n
             else hold[:0]
         if after.size:  # HOLD after a fault reset: how far the joints moved from there
             q = np.array([[v if v is not None else math.nan for v in r[k][6]] for k in after])
-            o.q_dev_rad = float(np.nanmax(np.abs(q - q[0])))
+            qdot0 = np.array([v if v is not None else math.nan for v in r[after[0]][7]])
+            stop = np.abs(qdot0) / (math.e * hold_omega)
+            inside = np.clip(q[0], *q_limits)  # the segment from q[0] into the limits, widened
+            lo, hi = np.minimum(q[0], inside) - stop, np.maximum(q[0], inside) + stop
+            o.q_dev_rad = float(np.nanmax(np.maximum(np.maximum(lo - q, q - hi), 0.0)))
         tail = np.array([x[0] for x in r]) > o.t1_ns - 250_000_000
         o.tail_degraded = bool(np.any(flags[tail] & _DEGRADED))
     return obs, run_ratio
@@ -502,8 +517,8 @@ def _then_reset(action: Callable[[FaultRig], Any]) -> Callable[[FaultRig], None]
     return start
 
 
-_RESET = ("fault reset to HOLD, the joint hold where the arm is (within 0.05 rad, peak torque "
-          "< 0.8 tau_max), no new fault")
+_RESET = ("fault reset to HOLD, the joint hold where the arm is (within 0.05 rad past its "
+          "stopping distance, peak torque < 0.8 tau_max), no new fault")
 _HOME = "a joint move to home, reached within its planned duration + 10 %, no fault"
 
 
@@ -687,7 +702,7 @@ def run(which: str, config_path: str | os.PathLike[str] = HIL_CONFIG,
             summary = rig.close()
             stderr = rig.err_path.read_text() if rig.err_path.exists() else ""
         record = check_record(rig.record)
-        obs, run_ratio = observe(rig.record, windows, rig.tau_max)
+        obs, run_ratio = observe(rig.record, windows, rig.tau_max, rig.q_limits, rig.hold_omega)
     counters = summary.get("backend_stats") or {}
     rows = []
     for ph, o, (dh, dp) in zip(phases, obs, deltas, strict=True):
@@ -741,7 +756,7 @@ def observed_text(o: Observed) -> str:
     if o.events.get("vehicle_reset"):
         parts.append(f"{o.events['vehicle_reset']} vehicle reset(s)")
     if math.isfinite(o.q_dev_rad):
-        parts.append(f"joints held within {o.q_dev_rad:.3f} rad of the reset")
+        parts.append(f"joints held within {o.q_dev_rad:.3f} rad of the reset (past stopping)")
     moves = [d for _, d in o.timeline if d.get("kind") == "joint_move"]
     done = [ns for ns, d in o.timeline if d.get("kind") == "posture_reached"]
     if moves and done:

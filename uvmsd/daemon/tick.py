@@ -338,6 +338,10 @@ class DaemonTick:
         if out.fault:
             self.flags |= Flag.CONTROLLER_FAULT
             return self._fault(t, f"controller: {step.law.last_fault}")
+        if slow and getattr(step.law, "gate_changed", False):  # Eq. 57's gate switched u_slow
+            self.events.append((t, "u_slow_gate", {
+                "active": bool(out.u_slow_active),
+                "margin_m_per_rad": float(step.law.coupling.sigma_min)}))
         if not clamp_torque(out.tau_m, self.model.tau_max, self.tau):
             self.flags |= Flag.NON_FINITE
             return self._fault(t, "non-finite torque")
