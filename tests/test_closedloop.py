@@ -8,15 +8,9 @@ import json
 import numpy as np
 import pytest
 
-from uvmsd.cli import DEFAULT_CONFIG, main
+from uvmsd.cli import main
 from uvmsd.closedloop import run
-from uvmsd.config import load_config
 from uvmsd.scenario import load_scenario, scenario_names
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_config(DEFAULT_CONFIG)
 
 
 @pytest.fixture(scope="module")

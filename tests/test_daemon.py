@@ -13,24 +13,12 @@ from hypothesis import strategies as st
 
 from uvmsd.backend import JointMeasurement, Measurements, VehicleMeasurement
 from uvmsd.cli import DEFAULT_CONFIG
-from uvmsd.config import load_config
 from uvmsd.daemon import TRANSITIONS, DaemonTick, Flag, Mode, ModeMachine, make_backend
 from uvmsd.daemon.mission import load_mission, mission_names, mission_trajectory
 from uvmsd.daemon.safety import clamp_torque, safe_torque
 from uvmsd.errors import ConfigError
-from uvmsd.model import build_model
 
 T0 = 1000.0  # backend clock at the first tick (s)
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_config(DEFAULT_CONFIG)
-
-
-@pytest.fixture(scope="module")
-def model(cfg):
-    return build_model(cfg.plant)
 
 
 def _loop(cfg, **changes):

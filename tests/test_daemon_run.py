@@ -19,19 +19,13 @@ import numpy as np
 import pytest
 
 from uvmsd.bench.procs import spawn_daemon
-from uvmsd.cli import DEFAULT_CONFIG, main
-from uvmsd.config import load_config
+from uvmsd.cli import main
 from uvmsd.daemon import Daemon, Executive, Notifier, RunOptions, rt
 from uvmsd.daemon.timing import TimingStats, percentiles, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 SUMMARY_KEYS = ("ticks", "overruns", "wake_p50_us", "wake_p99_us", "wake_max_us",
                 "compute_p99_us", "faults", "ee_rms_error_m", "mode")
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_config(DEFAULT_CONFIG)
 
 
 def _fast_cfg(cfg, **rt_changes):

@@ -28,16 +28,6 @@ DT = 0.002
 T0 = 100.0
 
 
-@pytest.fixture(scope="module")
-def cfg():
-    return load_config(DEFAULT_CONFIG)
-
-
-@pytest.fixture(scope="module")
-def model(cfg):
-    return build_model(cfg.plant)
-
-
 def _samples(path, t0, t1, dt=DT):
     """p, v, a, R, w, alpha sampled every ``dt`` from ``t0`` to ``t1``."""
     ref = ToolReference()

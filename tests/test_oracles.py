@@ -23,8 +23,6 @@ import pytest
 from sim.plant import Plant
 from tests.reference_model import Reference
 from tests.reference_model import so3_log as ref_log
-from uvmsd.cli import DEFAULT_CONFIG
-from uvmsd.config import load_config
 from uvmsd.control import StateEstimate, ToolReference, make_controller
 from uvmsd.control.settings import ControlSettings
 from uvmsd.model import ModelData, build_model, configuration, evaluate
@@ -35,16 +33,6 @@ Q_NOMINAL = np.array([0.1, 1.8, 1.0, 1.3, 1.3, -1.0])  # well-conditioned Bravo 
 def _settings(**kw) -> ControlSettings:
     """No friction feed-forward (the plant here has no joint friction) unless asked."""
     return ControlSettings(**{"friction_coulomb": 0.0, "friction_viscous": 0.0, **kw})
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_config(DEFAULT_CONFIG)
-
-
-@pytest.fixture(scope="module")
-def model(cfg):
-    return build_model(cfg.plant)
 
 
 def _estimate(plant: Plant) -> StateEstimate:
