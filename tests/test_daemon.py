@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from uvmsd.backend import JointMeasurement, Measurements, VehicleMeasurement
 from uvmsd.cli import DEFAULT_CONFIG
 from uvmsd.daemon import TRANSITIONS, DaemonTick, Flag, Mode, ModeMachine, make_backend
-from uvmsd.daemon.mission import load_mission, mission_names, mission_trajectory
+from uvmsd.daemon.mission import Passes, load_mission, mission_names
 from uvmsd.daemon.safety import clamp_torque, safe_torque
 from uvmsd.errors import ConfigError
 
@@ -153,7 +153,7 @@ def test_hold_track_on_target_then_hold_when_done(cfg, model):
 
 def test_track_to_hold_on_hold_command_and_back_with_a_plan(cfg, model):
     mission = load_mission("demo")
-    plan = lambda t0, p0, R0: mission_trajectory(mission, t0, p0, R0, cfg.loop.motion)  # noqa: E731
+    plan = lambda t0, p0, R0: Passes(mission, t0, p0, R0, cfg.loop.motion)  # noqa: E731
     rig = Rig(cfg, model, plan=plan)
     rig.run(until=lambda k: k.mode is Mode.TRACK)  # the plan starts once the inputs are ready
     k = rig.tick
@@ -173,7 +173,7 @@ def test_a_plan_is_refused_while_a_joint_lies_at_its_limit(cfg, model):
     # an arm that fell before the daemon took it over: the mission (relative to the tool pose)
     # would start at the limit; HOLD instead, with the reason, until the arm is clear of it
     mission = load_mission("demo")
-    plan = lambda t0, p0, R0: mission_trajectory(mission, t0, p0, R0, cfg.loop.motion)  # noqa: E731
+    plan = lambda t0, p0, R0: Passes(mission, t0, p0, R0, cfg.loop.motion)  # noqa: E731
     rig = Rig(cfg, model, plan=plan)
     margin = cfg.control.joint_position_margin
 
@@ -358,7 +358,7 @@ def test_a_held_position_that_comes_back_far_off_is_a_vehicle_reset(cfg, model):
 
 def test_vehicle_estimate_reset_holds_the_tool_where_it_now_is(cfg, model):
     mission = load_mission("demo")
-    plan = lambda t0, p0, R0: mission_trajectory(mission, t0, p0, R0, cfg.loop.motion)  # noqa: E731
+    plan = lambda t0, p0, R0: Passes(mission, t0, p0, R0, cfg.loop.motion)  # noqa: E731
     rig = Rig(cfg, model, plan=plan)
     rig.run(until=lambda k: k.mode is Mode.TRACK)
     k = rig.tick
@@ -516,7 +516,7 @@ def test_shipped_missions_parse_and_run_within_limits(cfg):
     for name in mission_names():
         m = load_mission(name)
         assert m.purpose and m.steps
-        path = mission_trajectory(m, 10.0, np.zeros(3), np.eye(3), motion)
+        path = Passes(m, 10.0, np.zeros(3), np.eye(3), motion)
         ref, end = ToolReference(), min(path.end, 60.0)
         speeds = []
         for t in np.arange(10.0, end + 1.0, 0.01):
@@ -524,7 +524,7 @@ def test_shipped_missions_parse_and_run_within_limits(cfg):
             speeds.append(np.linalg.norm(ref.v))
             assert np.isfinite(ref.p).all()
         assert max(speeds) <= motion.max_speed * 1.001
-    once = mission_trajectory(load_mission("inspect"), 0.0, np.zeros(3), np.eye(3), motion)
+    once = Passes(load_mission("inspect"), 0.0, np.zeros(3), np.eye(3), motion)
     assert math.isfinite(once.end)
     assert np.allclose(once.sample(once.end + 1, ToolReference()).p, 0.0)  # back, holding
 

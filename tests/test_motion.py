@@ -4,6 +4,7 @@ aborts, target reachability, typed commands, and the torque clamp over the new p
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -20,7 +21,7 @@ from uvmsd.control.linalg import so3_exp, so3_log
 from uvmsd.control.types import ToolReference
 from uvmsd.daemon import DaemonTick, Mode
 from uvmsd.daemon.commands import ModeCommand, TargetCommand, parse_command, refusal
-from uvmsd.daemon.mission import load_mission, mission_trajectory, move_to
+from uvmsd.daemon.mission import Passes, load_mission, move_to
 from uvmsd.model import build_model
 from uvmsd.trajectory import JointLimits, JointMove, JointReference, ToolLimits, ToolMove, at_rest
 
@@ -125,10 +126,35 @@ def test_joint_move_within_per_joint_limits(model):
 
 def test_shipped_missions_take_the_new_limits(cfg):
     L = ToolLimits.of(cfg.loop.motion)
-    path = mission_trajectory(load_mission("demo"), 0.0, np.zeros(3), np.eye(3), L)
+    path = Passes(load_mission("demo"), 0.0, np.zeros(3), np.eye(3), L)
     s = _samples(path, 0.0, 12.0)
     assert np.linalg.norm(s["v"], axis=1).max() <= L.speed * 1.001
     assert (np.linalg.norm(np.diff(s["a"], axis=0), axis=1) / DT).max() <= L.jerk * 1.01
+
+
+@pytest.mark.parametrize("anchor", ["vehicle", "world"])
+def test_a_mission_pass_follows_the_vehicle_drift(cfg, anchor):
+    """Each pass of a repeating mission is anchored where the vehicle has drifted (``anchor:
+    vehicle``) or fixed in NED (``world``); the reference stays continuous through the pass
+    boundary, where the first move takes the drift up."""
+    L = ToolLimits.of(cfg.loop.motion)
+    mission = dataclasses.replace(load_mission("demo"), anchor=anchor, repeat=3)
+    path = Passes(mission, 0.0, np.zeros(3), np.eye(3), L)
+    first = _samples(path, 0.0, path._pass.end)
+    one = path._pass.end - 0.0
+    drift = np.array([0.03, -0.02, 0.04])  # m: ~6 mm/s for a pass, as after homing a fallen arm
+    path.follow(drift)
+    second = _samples(path, one, 2 * one + 1.0)
+    corner = first["p"][np.argmax(first["p"][:, 0])]  # the first corner, offset [0.1, 0, 0]
+    reached = second["p"][np.argmin(np.linalg.norm(second["p"] - corner - drift, axis=1))]
+    shift = drift if anchor == "vehicle" else np.zeros(3)
+    assert np.allclose(reached - corner, shift, atol=1e-6)
+    both = {k: np.concatenate((first[k], second[k])) for k in ("p", "v", "a")}
+    assert (np.linalg.norm(np.diff(both["a"], axis=0), axis=1) / DT).max() <= L.jerk * 1.01
+    assert (np.linalg.norm(np.diff(both["p"], axis=0), axis=1) / DT).max() <= L.speed * 1.01
+    assert path.passes == 3 and math.isfinite(path.end)  # the third and last pass is built
+    after = path.sample(path.end + 1.0, ToolReference())
+    assert np.allclose(after.p, shift) and not np.any(after.v)  # back at the anchor, holding
 
 
 # ---------------------------------------------------------------- typed commands
@@ -297,7 +323,7 @@ def test_homing_from_a_fallen_posture_then_the_mission(seed):
     rng = np.random.default_rng(seed)
     q0 = np.where(rng.random(model.n) < 0.5, model.q_min + 0.02, model.q_max - 0.02)
     mission = load_mission("demo")
-    plan = lambda t0, p0, R0: mission_trajectory(mission, t0, p0, R0, cfg.loop.motion)  # noqa: E731
+    plan = lambda t0, p0, R0: Passes(mission, t0, p0, R0, cfg.loop.motion)  # noqa: E731
     rig = Rig(cfg, model, q0=q0, plan=plan, start_posture="home")
     k = rig.tick
     rig.run(until=lambda k: "posture_reached" in _kinds(k), limit=8000)
@@ -369,7 +395,7 @@ def test_a_homing_move_outrun_by_a_falling_arm_is_tried_again(cfg, model):
     """The daemon takes over an arm that is still falling: the first homing move may be
     aborted; it is tried again from the joint hold once the arm is still, then the plan."""
     mission = load_mission("demo")
-    plan = lambda t0, p0, R0: mission_trajectory(mission, t0, p0, R0, cfg.loop.motion)  # noqa: E731
+    plan = lambda t0, p0, R0: Passes(mission, t0, p0, R0, cfg.loop.motion)  # noqa: E731
     def mutate(meas, t):  # the first homing move sees the arm 0.4 rad off for a few ticks
         k = rig.tick
         if k.motion == "joint_move" and k.aborted_moves == 0:

@@ -30,7 +30,7 @@ from ..trajectory import ToolLimits
 from . import rt
 from .executive import Executive
 from .link import open_link
-from .mission import Mission, Shifted, load_mission, mission_trajectory
+from .mission import Mission, Passes, Shifted, load_mission
 from .modes import Flag, Mode
 from .notify import Notifier
 from .tick import DaemonTick, Plan
@@ -107,7 +107,7 @@ def _plan(cfg: Any, scenario: Any, mission: Mission | None) -> Plan | None:
         return scenario_plan
     if mission is not None:
         limits = ToolLimits.of(cfg.loop.motion)
-        return lambda t0, p0, R0: mission_trajectory(mission, t0, p0, R0, limits)
+        return lambda t0, p0, R0: Passes(mission, t0, p0, R0, limits)
     return None
 
 

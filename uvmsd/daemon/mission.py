@@ -10,11 +10,14 @@ A mission is strict YAML (the config engine: unknown keys are errors with file:l
       - {kind: move, offset: [0, 0, -0.1], rotation: [0, 0, 0], duration: 0}
       - {kind: hold, duration: 2.0}
 
-``offset`` (m, NED) and ``rotation`` (rotation vector, rad, NED axes) are relative to the tool
-pose when the mission starts (absolute within the mission, not incremental). A move is a
-jerk-limited :class:`~uvmsd.trajectory.ToolMove` (ruckig) from rest to rest within
-``loop.motion``, lasting at least ``duration`` s. Trajectories here are pure functions of the
-backend time (s).
+``offset`` (m, NED) and ``rotation`` (rotation vector, rad, NED axes) are relative to the
+mission's anchor (absolute within the mission, not incremental): the tool pose when the mission
+starts, moved at the start of each pass by as much as the vehicle has drifted since
+(``anchor: vehicle``, the default: a passive vehicle coasts for minutes after the arm has pushed
+it, ~6 mm/s after homing a fallen arm, and a mission fixed in NED would walk the arm into its
+limits), or fixed in NED (``anchor: world``). A move is a jerk-limited
+:class:`~uvmsd.trajectory.ToolMove` (ruckig) from rest to rest within ``loop.motion``, lasting
+at least ``duration`` s. Within a pass a trajectory is a pure function of the backend time (s).
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ from ..config.engine import Issue, Section, array, load_named, param, section, s
 from ..control.linalg import so3_exp
 from ..control.types import ToolReference
 from ..scenario import Initial
-from ..trajectory import Hold, ToolLimits, ToolMove, at_rest
+from ..trajectory import Hold, MotionError, ToolLimits, ToolMove, at_rest
 
 MISSION_DIR = Path(__file__).resolve().parents[2] / "config" / "missions"
 
@@ -70,6 +73,10 @@ class Mission(Section):
     )
     initial: Initial | None = param(None, doc="simulated plant only: the initial state")
     repeat: int = param(1, ge=0, doc="times through the steps (0 = until stopped)")
+    anchor: Literal["vehicle", "world"] = param(
+        "vehicle", doc="what the offsets are relative to at each pass: the start tool pose moved "
+        "with the vehicle's drift since the start (vehicle) or fixed in NED (world)"
+    )
     steps: tuple[Step, ...] = param(min_items=1)
     name: str = param("", yaml=False)
 
@@ -86,37 +93,67 @@ def load_mission(name_or_path: str, cfg: Any = None) -> Mission:
 
 
 class Sequence:
-    """Trajectories one after another from ``t0``: ``first`` is one pass of ``(start, traj)``
-    segments (start times relative to the pass, the trajectories' own clocks too) lasting
-    ``first_s``; then ``repeat`` (the passes after the first, which start from the first's end
-    pose) lasting ``repeat_s`` each, ``passes - 1`` times (``passes = 0``: forever). After the
-    end the final pose is held. ``end`` is the backend time (s) it ends (``inf`` = never).
-    Sampling is O(log segments), building is O(steps): nothing unrolled."""
+    """One pass of ``(start, traj)`` segments from ``t0`` (start times relative to ``t0``, the
+    trajectories' own clocks too) lasting ``duration``; then the pose ``final`` held. ``end``
+    is the backend time (s) it ends. Sampling is O(log segments)."""
 
-    def __init__(self, t0: float, first: list[tuple[float, Trajectory]], first_s: float,
-                 repeat: list[tuple[float, Trajectory]], repeat_s: float, passes: int,
+    def __init__(self, t0: float, segments: list[tuple[float, Trajectory]], duration: float,
                  final: tuple[np.ndarray, np.ndarray]):
         self.t0 = t0
-        self.first, self.first_s = ([s for s, _ in first], [tr for _, tr in first]), first_s
-        self.repeat, self.repeat_s = ([s for s, _ in repeat], [tr for _, tr in repeat]), repeat_s
-        self.passes = passes
-        if passes == 0:
-            self.end = math.inf
-        else:
-            self.end = t0 + first_s + (passes - 1) * repeat_s
-        self._final = Hold(final[0], final[1])
+        self.starts, self.trajs = [s for s, _ in segments], [tr for _, tr in segments]
+        self.end = t0 + duration
+        self.final = Hold(final[0], final[1])
 
     def sample(self, t: float, out: ToolReference) -> ToolReference:
         """The reference at time ``t`` (s)."""
         if t >= self.end:
-            return self._final.sample(t, out)
+            return self.final.sample(t, out)
         tl = t - self.t0
-        starts, trajs = self.first
-        if tl >= self.first_s and self.repeat_s > 0:
-            tl = (tl - self.first_s) % self.repeat_s
-            starts, trajs = self.repeat
-        k = max(bisect.bisect_right(starts, tl) - 1, 0)
-        return trajs[k].sample(tl, out)
+        k = max(bisect.bisect_right(self.starts, tl) - 1, 0)
+        return self.trajs[k].sample(tl, out)
+
+
+class Passes:
+    """A mission from ``t0``, pass after pass (``mission.repeat`` passes; 0 = until stopped), each
+    from where the last ended; the offsets of pass ``k`` are relative to ``(p0 + shift, R0)``
+    with ``shift`` the last :meth:`follow` value as the pass begins (zero for ``anchor:
+    world``). A pass is built when the last ends (its few ruckig moves, tens of microseconds
+    each: on the control thread, once per pass); sample at non-decreasing times. ``end`` is the
+    backend time (s) the last pass ends, ``inf`` until that pass is built; after it the final
+    pose is held."""
+
+    def __init__(self, mission: Mission, t0: float, p0: np.ndarray, R0: np.ndarray,
+                 limits: ToolLimits):
+        self.mission, self.limits = mission, limits
+        self.p0, self.R0 = np.array(p0, float), np.array(R0, float)
+        self.shift = np.zeros(3)
+        self.passes = 0
+        self.end = math.inf
+        self._begin(t0, self.p0, self.R0)
+
+    def follow(self, drift: np.ndarray) -> None:
+        """The vehicle's displacement since the mission started (m, NED), taken by the next pass
+        when the mission is anchored to the vehicle (real-time)."""
+        if self.mission.anchor == "vehicle":
+            self.shift[:] = drift
+
+    def _begin(self, t: float, p: np.ndarray, R: np.ndarray) -> None:
+        segments, duration, p1, R1 = _pass(self.mission, self.p0 + self.shift, self.R0, p, R,
+                                           self.limits)
+        self._pass = Sequence(t, segments, duration, (p1, R1))
+        self.passes += 1
+        if self.passes == self.mission.repeat:
+            self.end = self._pass.end
+
+    def sample(self, t: float, out: ToolReference) -> ToolReference:
+        """The reference at time ``t`` (s)."""
+        last = self._pass
+        if t >= last.end and self.passes != self.mission.repeat:
+            try:
+                self._begin(last.end, last.final.p0, last.final.R0)
+            except MotionError:  # ruckig refused the next pass: the mission ends holding
+                self.end = last.end
+        return self._pass.sample(t, out)
 
 
 def _pass(mission: Mission, p0: np.ndarray, R0: np.ndarray, p: np.ndarray, R: np.ndarray,
@@ -152,19 +189,6 @@ class Shifted:
         return self.traj.sample(t - self.t0, out)
 
 
-def mission_trajectory(
-    mission: Mission, t0: float, p0: np.ndarray, R0: np.ndarray, limits: ToolLimits
-) -> Sequence:
-    """The mission as a trajectory starting at ``t0`` (s) from the tool pose ``(p0, R0)``
-    (NED); cheap enough to build on the control thread (two passes, whatever ``repeat``; a
-    few microseconds of ruckig per move)."""
-    p0, R0 = np.array(p0, float), np.array(R0, float)
-    first, first_s, p1, R1 = _pass(mission, p0, R0, p0, R0, limits)
-    repeat, repeat_s, p2, R2 = _pass(mission, p0, R0, p1, R1, limits)
-    final = (p1, R1) if mission.repeat == 1 else (p2, R2)
-    return Sequence(t0, first, first_s, repeat, repeat_s, mission.repeat, final)
-
-
 def move_to(t0: float, start: ToolReference, p1: np.ndarray, R1: np.ndarray,
             limits: ToolLimits, duration: float = 0.0) -> Sequence:
     """A jerk-limited move from the reference state ``start`` (pose, velocities and
@@ -172,5 +196,4 @@ def move_to(t0: float, start: ToolReference, p1: np.ndarray, R1: np.ndarray,
     ``(p1, R1)`` within ``limits``, lasting at least ``duration`` s, then holding the target.
     Raises :class:`~uvmsd.trajectory.MotionError` when it cannot be computed."""
     move = ToolMove(0.0, start, p1, R1, limits, duration)
-    return Sequence(t0, [(0.0, move)], move.duration, [], 0.0, 1,
-                    (move.p1.copy(), move.R1.copy()))
+    return Sequence(t0, [(0.0, move)], move.duration, (move.p1.copy(), move.R1.copy()))

@@ -111,7 +111,7 @@ class DaemonTick:
         self.ref = ToolReference()
         self._ref_next = ToolReference()
         self.path: Trajectory = Hold(np.zeros(3), np.eye(3))
-        self.path_end = math.inf
+        self._plan_origin = np.zeros(3)  # the vehicle position as the plan began (m, NED)
         self.joints = False  # True: the joint-space law is in control
         self.joint_path: JointHold | JointMove = JointHold(np.zeros(n))
         self.jref = JointReference.zeros(n)
@@ -427,7 +427,10 @@ class DaemonTick:
             else:
                 self._settle(t, est, data, "posture reached")
             return
-        if t >= self.path_end:
+        follow = getattr(self.path, "follow", None)
+        if follow is not None:  # a mission anchored to the vehicle takes its drift per pass
+            follow(self.step.estimate.eta[:3] - self._plan_origin)
+        if t >= getattr(self.path, "end", math.inf):
             self._go(Mode.HOLD, t, "trajectory done")
             if self.exit_when_done:
                 self.request_stop("trajectory done")
@@ -549,7 +552,6 @@ class DaemonTick:
         self.joints = False
         self.hold_reason = ""
         self.path = Hold(np.array(p, float), np.array(R, float))
-        self.path_end = math.inf
 
     def _joint_hold(self, t: float, q: np.ndarray, reason: str, event: str = "") -> None:
         """The joint hold at ``q`` (rad), HOLD (from TRACK)."""
@@ -645,7 +647,7 @@ class DaemonTick:
         self._retries = 0
         self._tool_hold(p, R)
         self.path = self.plan(t, p.copy(), R.copy())
-        self.path_end = float(getattr(self.path, "end", math.inf))
+        self._plan_origin[:] = self.step.estimate.eta[:3]
         if self.modes.mode is Mode.TRACK:
             self.events.append((t, "plan", {"reason": "after the joint move"}))
             return True
@@ -744,7 +746,7 @@ class DaemonTick:
         except MotionError as e:
             return f"target: {e}"
         self._tool_hold(start.p, start.R)
-        self.path, self.path_end = path, path.end
+        self.path = path
         if self.modes.mode is not Mode.TRACK:
             self._go(Mode.TRACK, t, "target command")
         return ""
