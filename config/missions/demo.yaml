@@ -1,6 +1,7 @@
 # demo: what `make run` shows on the simulated ODIN in real time. The tool traces a 10 cm square
 # in the vertical north-down plane ahead of the vehicle (jerk-limited moves within loop.motion),
-# pausing at each corner, then returns and holds; the passive vehicle recoils as the arm moves.
+# pausing at each corner, then returns; each pass is anchored where the passive vehicle (which
+# recoils as the arm moves and coasts) has drifted since the start (anchor: vehicle, the default).
 purpose: a 10 cm square in the vertical plane with pauses, repeated until stopped
 posture: home                          # start posture (config postures:); homed there first when away
 initial:
