@@ -265,6 +265,7 @@ class Observed:
     proxy: dict[str, int] = field(default_factory=dict)
     q_dev_rad: float = math.nan  # HOLD after a reset: largest |q - q where the reset found it|
     # beyond the hold's stopping distance (see observe)
+    q_moved_rad: float = math.nan  # the same without the stopping distance
     timeline: list[tuple[int, dict]] = field(default_factory=list)  # (log ns, event)
 
     @property
@@ -356,11 +357,17 @@ def observe(record_dir: Path, windows: list[tuple[str, int, int]], tau_max: np.n
             qdot0 = np.array([v if v is not None else math.nan for v in r[after[0]][7]])
             stop = np.abs(qdot0) / (math.e * hold_omega)
             inside = np.clip(q[0], *q_limits)  # the segment from q[0] into the limits, widened
-            lo, hi = np.minimum(q[0], inside) - stop, np.maximum(q[0], inside) + stop
-            o.q_dev_rad = float(np.nanmax(np.maximum(np.maximum(lo - q, q - hi), 0.0)))
+            lo, hi = np.minimum(q[0], inside), np.maximum(q[0], inside)
+            o.q_moved_rad = _outside(q, lo, hi)
+            o.q_dev_rad = _outside(q, lo - stop, hi + stop)
         tail = np.array([x[0] for x in r]) > o.t1_ns - 250_000_000
         o.tail_degraded = bool(np.any(flags[tail] & _DEGRADED))
     return obs, run_ratio
+
+
+def _outside(q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    """How far the rows of ``q`` go outside ``[lo, hi]`` at most (rad)."""
+    return float(np.nanmax(np.maximum(np.maximum(lo - q, q - hi), 0.0)))
 
 
 # ------------------------------------------------------------------------------- phases
@@ -756,7 +763,8 @@ def observed_text(o: Observed) -> str:
     if o.events.get("vehicle_reset"):
         parts.append(f"{o.events['vehicle_reset']} vehicle reset(s)")
     if math.isfinite(o.q_dev_rad):
-        parts.append(f"joints held within {o.q_dev_rad:.3f} rad of the reset (past stopping)")
+        parts.append(f"joints held within {o.q_moved_rad:.3f} rad of where the reset found "
+                     f"them ({o.q_dev_rad:.3f} past the stopping distance)")
     moves = [d for _, d in o.timeline if d.get("kind") == "joint_move"]
     done = [ns for ns, d in o.timeline if d.get("kind") == "posture_reached"]
     if moves and done:
