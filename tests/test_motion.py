@@ -132,6 +132,21 @@ def test_shipped_missions_take_the_new_limits(cfg):
     assert (np.linalg.norm(np.diff(s["a"], axis=0), axis=1) / DT).max() <= L.jerk * 1.01
 
 
+def test_a_retarget_across_a_moving_axis_brakes_it_promptly(cfg):
+    """A new target across the present motion (moving along y at full speed, target 7 cm along
+    x): the moving axis keeps the share of the limits it needs to brake. With the floor share
+    alone it braked at a quarter of the limit: 6.5 s and 97 mm past the start in y."""
+    L = ToolLimits.of(cfg.loop.motion)
+    start = at_rest(np.zeros(3), np.eye(3))
+    start.v[:] = [0.0, L.speed, 0.0]
+    move = ToolMove(0.0, start, np.array([0.07, 0.0, 0.0]), np.eye(3), L)
+    s = _samples(move, 0.0, move.duration)
+    braking = L.speed**2 / (2 * L.acceleration) + L.speed * L.acceleration / (2 * L.jerk)
+    assert s["p"][:, 1].max() < 1.5 * braking  # measured 41 mm, braking at full limits 33 mm
+    assert move.duration < 2.5  # measured 1.83 s
+    assert np.linalg.norm(s["v"], axis=1).max() <= L.speed * 1.001
+
+
 @pytest.mark.parametrize("anchor", ["vehicle", "world"])
 def test_a_mission_pass_follows_the_vehicle_drift(cfg, anchor):
     """Each pass of a repeating mission is anchored where the vehicle has drifted (``anchor:

@@ -77,12 +77,18 @@ def plan(p0, v0, a0, p1, v_max, a_max, j_max, minimum_duration: float = 0.0) -> 
     return profile
 
 
-def shares(d: np.ndarray) -> np.ndarray:
+def shares(d: np.ndarray, *present: np.ndarray) -> np.ndarray:
     """Per-axis shares ``c / |c|`` of a vector limit for a move along ``d``, ``c_i = max(|d_i| /
-    |d|, 0.25)``: the per-axis limits ``L c/|c|`` keep the vector's norm within ``L`` while the
-    move's own axis gets nearly all of it."""
+    |d|, r_i, 0.25)`` with ``r_i`` the largest of ``present`` (the start's velocity and
+    acceleration on axis ``i`` over their limits, capped at 1): the per-axis limits ``L c/|c|``
+    keep the vector's norm within ``L`` while the move's own axis gets nearly all of it, and an
+    axis still moving from the last move keeps the share it needs to brake promptly (with the
+    floor alone a re-target across a moving axis braked it at a quarter of the limit and
+    overshot by tens of centimetres)."""
     norm = float(np.linalg.norm(d))
     c = np.full(len(d), 1.0) if norm < 1e-12 else np.maximum(np.abs(d) / norm, _FLOOR)
+    for r in present:
+        c = np.maximum(c, np.minimum(r, 1.0))
     return c / float(np.linalg.norm(c))
 
 
@@ -140,9 +146,10 @@ class ToolMove:
         self.R0 = np.array(start.R, float)
         self.p1, self.R1 = np.array(p1, float), np.array(R1, float)
         phi1 = so3_log(self.R1 @ self.R0.T)
-        cp = shares(self.p1 - start.p)
-        cr = shares(phi1)
         L = limits
+        cp = shares(self.p1 - start.p, np.abs(start.v) / L.speed, np.abs(start.a) / L.acceleration)
+        cr = shares(phi1, np.abs(start.w) / L.angular_speed,
+                    np.abs(start.alpha) / L.angular_acceleration)
         self.profile = plan(
             np.concatenate((start.p, np.zeros(3))),
             np.concatenate((start.v, start.w)),
