@@ -48,6 +48,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ProcessError
+from ..telemetry.encode import dumps
 from .procs import daemon_summary, free_port, spawn_daemon, stop
 
 NAME = "retarget"
@@ -129,14 +130,16 @@ class Shore:
             self.session.close()
 
 
-def random_targets(rng: np.random.Generator, p0: np.ndarray, R0: np.ndarray,
-                   count: int) -> list[tuple[np.ndarray, np.ndarray]]:
-    """``count`` poses ``(p0 + dp, exp(phi) R0)`` (NED), ``dp`` and ``phi`` uniform within
-    ``REACH_M`` and ``REACH_RAD`` per axis."""
+def target_pose(eta: np.ndarray, p0_b: np.ndarray, R0_b: np.ndarray, dp: np.ndarray,
+                phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The tool pose ``(p, R)`` (NED) offset by ``dp`` (m) and ``exp(phi)`` (rad), both in the
+    body frame of the vehicle at ``eta``, from the tool pose ``(p0_b, R0_b)`` in that body
+    frame: ``p = x + R_v (p0_b + dp)``, ``R = R_v exp(phi) R0_b``."""
     from ..control.linalg import so3_exp
+    from ..model.kinematics import rotation_rpy
 
-    return [(p0 + rng.uniform(-REACH_M, REACH_M, 3),
-             so3_exp(rng.uniform(-REACH_RAD, REACH_RAD, 3)) @ R0) for _ in range(count)]
+    R_v = rotation_rpy(*eta[3:])
+    return eta[:3] + R_v @ (p0_b + dp), R_v @ so3_exp(phi) @ R0_b
 
 
 # ------------------------------------------------------------------------------- analysis
@@ -204,21 +207,39 @@ def read_record(record_dir: Path, t0: float, t1: float) -> tuple[dict[str, np.nd
     return cols, log
 
 
+def tool_segments(rows: dict[str, np.ndarray]) -> list[slice]:
+    """The runs of at least 4 consecutive ticks under the tool-space controller (HOLD or TRACK
+    with a tool error: under the joint law the recorded reference is the tool's own pose, and a
+    tool move after it starts from the measured twist)."""
+    from ..daemon.modes import Mode
+
+    tool = ((rows["mode"] == Mode.HOLD) | (rows["mode"] == Mode.TRACK)) & np.isfinite(
+        rows["ee_error"])
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], tool.astype(np.int8), [0]))))
+    return [slice(a, b) for a, b in zip(edges[::2], edges[1::2], strict=True) if b - a >= 4]
+
+
 def analyse(rows: dict[str, np.ndarray], tau_max: np.ndarray, motion: Any,
             period: float) -> dict[str, Any]:
     """The figures of the ticks ``rows`` (see the module doc) against the ``loop.motion``
-    limits; ``period`` the fast tick (s)."""
+    limits, continuity over each of :func:`tool_segments`; ``period`` the fast tick (s)."""
     from ..daemon.modes import Mode
 
-    keep = (rows["mode"] == Mode.HOLD) | (rows["mode"] == Mode.TRACK)
-    t = rows["t"][keep]
-    out: dict[str, Any] = {"ticks": int(t.size), "other_mode_ticks": int(np.count_nonzero(~keep))}
-    if t.size < 4:
+    segments = tool_segments(rows)
+    out: dict[str, Any] = {"ticks": int(rows["t"].size),
+                           "tool_ticks": int(sum(g.stop - g.start for g in segments)),
+                           "tool_segments": len(segments)}
+    if not segments:
         return out
-    lin = rate_steps(t, np.diff(rows["p_d"][keep], axis=0) / np.diff(t)[:, None])
-    ang = rate_steps(t, angular_rates(t, rows["R_d"][keep]))
-    ee = rows["ee_error"][keep]
-    ee = ee[np.isfinite(ee)]
+    lin_parts, ang_parts = [], []
+    for g in segments:
+        t = rows["t"][g]
+        lin_parts.append(rate_steps(t, np.diff(rows["p_d"][g], axis=0) / np.diff(t)[:, None]))
+        ang_parts.append(rate_steps(t, angular_rates(t, rows["R_d"][g])))
+    lin, ang = ({k: max(p[k] for p in parts) for k in parts[0]}
+                for parts in (lin_parts, ang_parts))
+    ee = np.concatenate([rows["ee_error"][g] for g in segments])
+    controlled = (rows["mode"] == Mode.HOLD) | (rows["mode"] == Mode.TRACK)
     out.update({
         "ref_speed_max": lin["speed"],
         "ref_velocity_step_max": lin["velocity_step"],
@@ -232,26 +253,29 @@ def analyse(rows: dict[str, np.ndarray], tau_max: np.ndarray, motion: Any,
         "ref_angular_speed_max": ang["speed"],
         "angular_velocity_step_ratio": ang["acceleration"] / motion.max_angular_acceleration,
         "angular_acceleration_step_ratio": ang["jerk"] / motion.max_angular_jerk,
-        "tool_rms_error_mm": 1e3 * float(np.sqrt(np.mean(ee * ee))) if ee.size else math.nan,
-        "tool_max_error_mm": 1e3 * float(np.max(ee)) if ee.size else math.nan,
-        "peak_torque_ratio": float(np.nanmax(np.abs(rows["tau_m"][keep]) / tau_max)),
-        "tick_spacing_max_s": float(np.max(np.diff(t))),
+        "tool_rms_error_mm": 1e3 * float(np.sqrt(np.mean(ee * ee))),
+        "tool_max_error_mm": 1e3 * float(np.max(ee)),
+        "peak_torque_ratio": float(np.nanmax(np.abs(rows["tau_m"][controlled]) / tau_max)),
+        "tick_spacing_max_s": max(float(np.max(np.diff(rows["t"][g]))) for g in segments),
     })
     return out
 
 
 # ------------------------------------------------------------------------------------- run
 
-def run(seconds: float = 30.0, interval: float = 0.5, seed: int = 0,
+def run(seconds: float = 30.0, interval: float = 0.5, seed: int = 0, frame: str = "vehicle",
         config_path: str | Path | None = None, log: Any = None,
         workdir: Path | None = None) -> dict[str, Any]:
-    """The bench (see the module doc): its figures and ``goals``. The config overlay, the
+    """The bench (see the module doc): its figures and ``goals``. ``frame``: the targets'
+    offsets from the start pose in the vehicle's body frame where the vehicle is at each send
+    (``vehicle``), or where it was at the start (``ned``: fixed in NED). The config overlay, the
     record and the daemon's output go to ``workdir`` when given (kept, e.g. for a failing
     test), else to a temporary directory. Raises ProcessError when the daemon does not come up,
     does not hold the tool, or prints no summary."""
     from ..commands import DEFAULT_CONFIG
     from ..config import load_config
     from ..model import build_model
+    from ..model.kinematics import rotation_rpy
 
     base = Path(config_path or DEFAULT_CONFIG)
     cfg = load_config(base)
@@ -282,13 +306,18 @@ def run(seconds: float = 30.0, interval: float = 0.5, seed: int = 0,
                 raise ProcessError(f"retarget: the daemon did not hold the tool within "
                                    f"{HOLD_TIMEOUT_S:g} s: {err_path.read_text()[-2000:]}")
             s0 = shore.state()
-            p0, R0 = np.array(s0["p_d"], float), np.array(s0["R_d"], float)
-            targets = random_targets(rng, p0, R0, count)
+            eta0 = np.array(s0["eta"], float)
+            R_v0 = rotation_rpy(*eta0[3:])  # the start tool pose in the body frame
+            p0_b = R_v0.T @ (np.array(s0["p_d"], float) - eta0[:3])
+            R0_b = R_v0.T @ np.array(s0["R_d"], float)
+            offsets = [(rng.uniform(-REACH_M, REACH_M, 3), rng.uniform(-REACH_RAD, REACH_RAD, 3))
+                       for _ in range(count)]
             say(f"retarget: {count} targets, one every {interval:g} s ...")
             t0 = time.monotonic()
-            for k, (p, R) in enumerate(targets):
+            for k, (dp, phi) in enumerate(offsets):
                 time.sleep(max(t0 + k * interval - time.monotonic(), 0.0))
-                shore.target(p, R, duration, k)
+                eta = np.array(shore.state()["eta"], float) if frame == "vehicle" else eta0
+                shore.target(*target_pose(eta, p0_b, R0_b, dp, phi), duration, k)
             time.sleep(interval)
             done = shore.wait(daemon, DONE_TIMEOUT_S, mode="HOLD")
             t1 = time.monotonic()
@@ -314,7 +343,8 @@ def run(seconds: float = 30.0, interval: float = 0.5, seed: int = 0,
     accepted = len([k for k in rec["gate_accepted"] if isinstance(k, int) and k not in refused])
     reasons = Counter(v.split(":")[0] for v in refused.values()) + rec["gate_rejected"]
     result: dict[str, Any] = {
-        "seconds": seconds, "interval_s": interval, "seed": seed, "period_s": period,
+        "seconds": seconds, "interval_s": interval, "seed": seed, "frame": frame,
+        "period_s": period,
         "targets_sent": count, "commands_accepted": accepted,
         "commands_refused": len(refused) + sum(rec["gate_rejected"].values()),
         "refusal_reasons": dict(reasons),
@@ -334,7 +364,8 @@ def run(seconds: float = 30.0, interval: float = 0.5, seed: int = 0,
     }
     result["goals"] = {
         "no_fault": result["faults"] == 0 and not result["fault_reasons"],
-        "no_abort": result["aborted_moves"] == 0 and result["joint_holds"] == 0,
+        "no_abort": result["aborted_moves"] == 0,
+        "no_joint_hold": result["joint_holds"] == 0,  # the arm stayed clear of its limits
         "commands_accepted": accepted > 0,
         # continuous: the velocity steps bounded by the acceleration (a re-target braking an
         # axis with a smaller share of the limit may reach sqrt(2) x it: docs/motion.md)
@@ -356,6 +387,9 @@ def add_arguments(parser: Any) -> None:
     parser.add_argument("--interval", type=float, default=0.5,
                         help="s between targets (default 0.5)")
     parser.add_argument("--seed", type=int, default=0, help="random targets' seed (default 0)")
+    parser.add_argument("--frame", choices=("vehicle", "ned"), default="vehicle",
+                        help="targets around the start tool pose relative to the vehicle where "
+                        "it is at each send (default), or fixed in NED where it started")
 
 
 def _fmt(x: Any, spec: str = ".3f") -> str:
@@ -371,8 +405,9 @@ def table(r: dict[str, Any]) -> str:
          f"{r['refusal_reasons'] or ''}".rstrip()),
         ("faults / aborted moves / joint holds",
          f"{r['faults']} / {r['aborted_moves']} / {r['joint_holds']}"),
-        ("ticks analysed / largest spacing (ms)",
-         f"{r.get('ticks')} / {_fmt(1e3 * r.get('tick_spacing_max_s', math.nan), '.1f')}"),
+        ("ticks under the tool controller / segments / largest spacing (ms)",
+         f"{r.get('tool_ticks')} of {r.get('ticks')} / {r.get('tool_segments')} / "
+         f"{_fmt(1e3 * r.get('tick_spacing_max_s', math.nan), '.1f')}"),
         ("ref velocity step per tick max (m/s)",
          f"{_fmt(r.get('ref_velocity_step_max'), '.3g')} (max_acceleration x period "
          f"{_fmt(r.get('velocity_step_limit'), '.3g')})"),
@@ -408,6 +443,6 @@ def main(args: Any, cfg: Any) -> int:
     unless ``-c`` is given."""
     del cfg  # the daemon reads the config file (with the overlay) itself
     log = None if args.json else (lambda s: print(s, file=sys.stderr, flush=True))
-    result = run(args.seconds, args.interval, args.seed, args.config, log)
-    print(json.dumps(result) if args.json else table(result))
+    result = run(args.seconds, args.interval, args.seed, args.frame, args.config, log)
+    print(dumps(result).decode() if args.json else table(result))
     return 0 if all(result["goals"].values()) else 1
