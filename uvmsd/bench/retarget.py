@@ -8,16 +8,18 @@ loopback port only (multicast scouting off), the Foxglove server off, and shore 
 rate-limited at twice the send rate (the gate spaces accepted commands by ``1 / max_rate_hz``:
 at exactly the send rate, arrival jitter would reject about half). Once it holds the tool at
 ``home`` (status ``HOLD``, ``tool_hold``), a zenoh session of this process publishes a
-``cmd/target`` every ``interval`` s for ``seconds`` s, each a pose drawn uniformly within
-``REACH_M`` per axis and ``exp(phi) R_0`` with ``phi`` within ``REACH_RAD`` per axis of the
-start pose, and the shortest duration the gate accepts (the move is then time-optimal within
-``loop.motion``). Each target checked unreachable by the daemon (:mod:`uvmsd.control.reach`) is
-refused and counted. When the last move has ended, the daemon gets SIGINT and its MCAP record is
-read back.
+``cmd/target`` every ``interval`` s for ``seconds`` s: the start tool pose offset by ``dp``
+(uniform within ``REACH_M`` per axis) and ``exp(phi)`` (``phi`` within ``REACH_RAD`` per axis),
+in the body frame of the vehicle where it is at each send (the passive vehicle drifts: NED-fixed
+targets, ``frame="ned"``, drift out of the arm's reach), with the shortest duration the gate
+accepts (the move is then time-optimal within ``loop.motion``). A target the daemon finds
+unreachable (:mod:`uvmsd.control.reach`) is refused and counted. When the last move has ended,
+the daemon gets SIGINT and its MCAP record is read back.
 
 Continuity is judged on the recorded tool reference ``p_d(t)``, ``R_d(t)`` of the ticks from the
-first target to the stop: the reference is a function of the tick time ``t``, sampled at ``t``
-and recorded with ``t`` in full precision, so divided differences need no smoothing. By the
+first target to the stop, over each run of ticks under the tool controller: the reference is
+a function of the tick time ``t``, sampled at ``t`` and recorded with ``t`` in full precision,
+so divided differences need no smoothing. By the
 Hermite-Genocchi formula ``k! p[t_i..t_i+k]`` is an average of ``p^(k)`` over ``[t_i, t_i+k]``:
 the velocity step between two ticks over their spacing (``2 p[3 ticks]``) and the acceleration
 step over its spacing (``6 p[4 ticks]``) never exceed the peak acceleration and jerk of the
