@@ -384,9 +384,11 @@ def run(seconds: float = 30.0, interval: float = 0.5, seed: int = 0, frame: str 
 # ------------------------------------------------------------------------------------- CLI
 
 def add_arguments(parser: Any) -> None:
-    parser.add_argument("--seconds", type=float, default=30.0,
+    from ..commands import seconds
+
+    parser.add_argument("--seconds", type=seconds, default=30.0,
                         help="how long targets are sent (default 30)")
-    parser.add_argument("--interval", type=float, default=0.5,
+    parser.add_argument("--interval", type=seconds, default=0.5,
                         help="s between targets (default 0.5)")
     parser.add_argument("--seed", type=int, default=0, help="random targets' seed (default 0)")
     parser.add_argument("--frame", choices=("vehicle", "ned"), default="vehicle",
