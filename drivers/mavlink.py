@@ -46,6 +46,8 @@ import contextlib
 
 from pymavlink import mavutil  # noqa: E402
 
+from uvmsd.control.linalg import wrap_angle  # noqa: E402
+
 log = logging.getLogger(__name__)
 
 # Plausibility bounds (SI): beyond them a value is out of range or an implausible jump
@@ -109,7 +111,7 @@ def quaternion_from_rpy(roll: float, pitch: float, yaw: float) -> tuple[float, .
 
 def _angle_distance(a: Sequence[float], b: Sequence[float]) -> float:
     """Largest wrapped difference between two Euler triples (rad)."""
-    return max(abs((x - y + math.pi) % (2 * math.pi) - math.pi) for x, y in zip(a, b, strict=True))
+    return float(np.max(np.abs(wrap_angle(np.subtract(a, b)))))
 
 
 # ---------------------------------------------------------------------------------- scaling
@@ -485,8 +487,7 @@ class MavlinkLink:
         R = rotation_rpy(roll, pitch, yaw)
         stamp = self._clock.stamp(remote, now)
         with self._lock:
-            self.eta[3:] = ((roll + math.pi) % (2 * math.pi) - math.pi, pitch,
-                            (yaw + math.pi) % (2 * math.pi) - math.pi)
+            self.eta[3:] = (wrap_angle(roll), pitch, wrap_angle(yaw))
             self.nu[3:] = rates
             self._R = R
             self.nu[:3] = R.T @ self._v_ned

@@ -53,6 +53,7 @@ from drivers.can import (
 )
 from drivers.mavlink import mavutil, quaternion_from_rpy, rotation_rpy, wrench_from_axes
 from uvmsd.backend import Command
+from uvmsd.control.linalg import wrap_angle
 
 from .backend import SimBackend, SimOptions
 from .sensors import SensorSpec
@@ -289,7 +290,7 @@ class HilServer:
         sent = time.monotonic()  # stamps = the moment the message leaves (state of ~1 step ago)
         boot_ms = max(int(round((sent - self.boot) * 1000.0)), 0)
         att = eta[3:] + rng.normal(0.0, s.sigma_attitude, 3)
-        att = (att + math.pi) % (2 * math.pi) - math.pi
+        att = wrap_angle(att)
         rate = nu[3:] + rng.normal(0.0, s.sigma_rate, 3)
         if name == "ATTITUDE":
             self._send(lambda m: m.attitude_send(boot_ms, *att, *rate))

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from uvmsd.backend import VehicleMeasurement
+from uvmsd.control.linalg import wrap_angle
 
 
 @dataclass(frozen=True)
@@ -29,11 +30,6 @@ class SensorSpec:
     sigma_attitude: float = 0.003
     sigma_velocity: float = 0.01
     sigma_rate: float = 0.005
-
-
-def wrap_angle(a: np.ndarray) -> np.ndarray:
-    """Angles (rad) wrapped to [-pi, pi)."""
-    return (np.asarray(a) + math.pi) % (2.0 * math.pi) - math.pi
 
 
 class VehicleSensors:

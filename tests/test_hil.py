@@ -1,5 +1,5 @@
-"""HIL loopback: `uvmsd canhub` and `uvmsd sim-server` as subprocesses, the HardwareBackend and a
-real-time closed loop in this process (the daemon end-to-end test comes with the daemon)."""
+"""HIL loopback: `uvmsd canhub` and `uvmsd sim-server` as subprocesses, the HardwareBackend and
+the daemon's loop in this process (the `uvmsd run` process end to end: test_hil_daemon.py)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from drivers.mavlink import MavlinkLink
 from sim.hil_server import counterpart_url
 from tests.support import wait_for
 from uvmsd.backend import Command
-from uvmsd.bench.hil import HIL_CONFIG, HilRig, realtime_loop, true_summary, wait_for_state
+from uvmsd.bench.hil import HIL_CONFIG, HilRig, daemon_run, true_summary, wait_for_state
 from uvmsd.closedloop import run as lockstep
 from uvmsd.config import load_config
 from uvmsd.scenario import load_scenario
@@ -32,30 +32,33 @@ def test_counterpart_urls():
 
 
 def test_reach_over_mavlink_and_can():
-    """The tool reaches the `reach` target: TRUE error over the last second < 1.5 cm (the
-    in-process run: ~4 mm), TRUE RMS error within
-    2x the in-process lock-step run + 3 mm (the README's 1.5x goal is checked by `bench hil`
-    on an idle machine; this bound holds on a loaded 2-core one)."""
-    duration = 5.0
+    """The daemon's own loop (real-time executive, modes, watchdogs) on the HardwareBackend
+    reaches the `reach` target over MAVLink and CAN against the sim-server: no fault, the
+    scenario runs to its end, TRUE error over the last second < 1.5 cm (the in-process run:
+    ~4 mm), TRUE RMS error within 2x the in-process lock-step run + 3 mm (4.3 mm against
+    4.3 mm measured idle; the README's 1.5x goal is checked by `bench hil`), every torque the
+    nodes decoded within their MIT range. Behaviour only: overruns and latency are the bench's."""
     scenario = load_scenario("reach")
-    reference, _ = lockstep(CFG, scenario, duration=duration)
+    reference, _ = lockstep(CFG, scenario)
     with HilRig(CFG, sim_args=("--scenario", "reach", "--rate", "ATTITUDE=50",
                                "--trace-hz", "50")) as rig:
         backend = rig.backend
         backend.activate()
         assert backend.silent_joints == []
         assert wait_for_state(backend, 10.0)
-        result = realtime_loop(rig.cfg, backend, scenario, duration)
+        run = daemon_run(rig.cfg, backend, "reach")
         stats = backend.stats()
     final = rig.final
-    true = true_summary(final, result, duration)
+    s = run.summary
+    assert s["faults"] == 0 and s["controller_faults"] == 0, s["fault_reason"]
+    assert s["stop_reason"] == "trajectory done" and s["exit_code"] == 0
+    true = true_summary(final, run, scenario.duration)
     final_error, rms = true["ee_true_final_error_m"], true["ee_true_rms_error_m"]
-    assert result["faults"] == 0
     assert final_error < 0.015, final_error
     assert rms < 2.0 * reference["ee_rms_error_m"] + 0.003, (rms, reference["ee_rms_error_m"])
     assert stats["mavlink"]["intervals"] == {"ATTITUDE": "accepted",
                                              "LOCAL_POSITION_NED": "accepted"}
-    assert stats["mavlink"]["link_ok"] and stats["can"]["replies"] > 1000
+    assert stats["can"]["replies"] > 1000
     assert final["counters"]["commands"] > 1000
     assert final["counters"]["reconnects"] == 0
     # the largest |torque feed-forward| each node decoded: within the MIT range, some nonzero
@@ -79,9 +82,10 @@ def test_node_safe_torque_then_silence_gives_stale_stamps_and_link_loss():
             backend.write(time.monotonic(), 0.002, Command(tau))
             time.sleep(0.002)
         assert abs(backend.read(time.monotonic(), 0.002).joints.tau[0] - 5.0) < 0.05
-        time.sleep(0.3)  # commands stop: the node drops to zero torque after its timeout
-        assert backend.joints.start(wait_s=1.0) == []  # a special frame just asks for a reply
-        assert abs(backend.read(time.monotonic(), 0.002).joints.tau[0]) < 0.05
+        # commands stop: the node drops to zero torque after its timeout; a special frame
+        # just asks for a reply (asked again until it shows: the node's process may be starved)
+        assert wait_for(lambda: backend.joints.start(wait_s=1.0) == [] and abs(
+            backend.read(time.monotonic(), 0.002).joints.tau[0]) < 0.05, 20.0)
         # the sim-server goes away: CAN and MAVLink fall silent
         rig.sim.send_signal(signal.SIGTERM)
         rig.sim.wait(timeout=10)

@@ -50,7 +50,8 @@ REPLAY = textwrap.dedent("""
     recs = recs[start:stop]
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     t_log0, t0 = recs[0][0], time.monotonic()
-    for t, pkt in recs:  # the recorded timing, sped up
+    for t, pkt in recs:  # the recorded timing, sped up (5x: ~1,250 datagrams/s, which a
+        # receiver starved on a loaded machine still drains; 20x overflowed its socket buffer)
         delay = (t - t_log0) / speed - (time.monotonic() - t0)
         if delay > 0:
             time.sleep(delay)
@@ -92,7 +93,7 @@ def test_replayed_ardusub_log(log, start, stop):
     try:
         replay = subprocess.run(
             [sys.executable, "-c", REPLAY, str(path), str(start), str(stop),
-             str(link.local_port), "20"], timeout=60, check=True,
+             str(link.local_port), "5"], timeout=60, check=True,
             cwd=Path(__file__).resolve().parents[1])  # `tests.support` importable
         assert replay.returncode == 0
         last_att, last_pos = expected["ATTITUDE"], expected.get("LOCAL_POSITION_NED")

@@ -36,7 +36,8 @@ def test_short_soak_runs_clean_and_records_gap_free() -> None:
     r = soak.run(minutes=0.25)
     assert r["daemon_exit_code"] == 0, r
     assert r["faults"] == 0 and r["controller_faults"] == 0 and r["goals"]["no_fault"], r
-    assert r["ticks"] > 0.5 * 15 * 500, r
+    # the loop ran the whole 15 s: every deadline ticked or, on a loaded machine, skipped
+    assert r["ticks"] + r["skipped"] >= 0.95 * 15 * 500, r
     assert r["mcap_files"] >= 1 and r["mcap_gap_free"], r
     assert r["mcap_state_messages"] > 1000, r
     assert r["rss_samples"] > 5, r

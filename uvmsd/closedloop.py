@@ -4,8 +4,9 @@ Simulated time advances with the control ticks (faster than real time): each fas
 backend (which integrates the plant up to the tick's time), estimates the vehicle state from the
 simulated MAVLink-rate sensing, evaluates the model once at the estimate, runs the slow task
 every k-th tick and the fast task every tick, and writes the torques (one
-:class:`~uvmsd.daemon.step.ControlStep`, the tick the daemon runs too). The metrics compare the
-plant's TRUE tool pose with the reference, sampled every ``metrics_every`` ticks.
+:class:`~uvmsd.daemon.step.ControlStep`, the step the daemon's tick runs too), through the
+daemon's loop (:class:`~uvmsd.daemon.executive.ControlLoop`) on a lock-step clock. The metrics
+compare the plant's TRUE tool pose with the reference, sampled every ``metrics_every`` ticks.
 """
 
 from __future__ import annotations
@@ -19,15 +20,16 @@ from typing import Any
 
 import numpy as np
 
-from sim.backend import SimBackend, SimOptions, passive_equilibrium
-from sim.disturbance import RandomSpec, WaveSpec
+from sim.backend import SimBackend, passive_equilibrium
 
 from .backend import Command
-from .control.linalg import so3_log
+from .control.linalg import so3_log, wrap_angle
 from .control.types import ToolReference
+from .daemon.executive import ControlLoop, LockStep
 from .daemon.step import ControlStep
+from .daemon.timing import TimingStats
 from .model import ModelData, build_model, configuration, evaluate
-from .scenario import Scenario, trajectory
+from .scenario import Scenario, scenario_plant, scenario_settings, sim_options, trajectory
 
 Progress = Callable[[float, float], None]  # (simulated time, duration), s
 
@@ -48,39 +50,34 @@ class Trace:
         return {k: np.asarray(v) for k, v in dataclasses.asdict(self).items()}
 
 
-def scenario_settings(cfg: Any, scenario: Scenario, controller: str | None = None) -> Any:
-    """The config's controller settings with the scenario's vehicle gains and ``controller``."""
-    changes: dict[str, Any] = {}
-    if controller is not None:
-        changes["controller"] = controller
-    if scenario.vehicle_gain is not None:
-        changes["K_v"] = tuple(float(k) for k in scenario.vehicle_gain)
-    if scenario.vehicle_damping is not None:
-        changes["K_vd"] = tuple(float(k) for k in scenario.vehicle_damping)
-    return dataclasses.replace(cfg.control, **changes) if changes else cfg.control
+class ScenarioTick:
+    """The lock-step run's tick: the shared control step on the scenario's reference, every
+    tick, no modes (the runs compare controllers, the baselines included, on one reference;
+    the daemon would abort a move its error took past ``loop.motion.abort_error``).
+    ``command_path`` (see :func:`run`) stands between the controller and the plant."""
 
+    finished = False
 
-def sim_options(scenario: Scenario, plant_rate_hz: float) -> SimOptions:
-    """The simulator options of ``scenario`` (seed, wave, random disturbance)."""
-    d = scenario.disturbance
-    wave = None
-    if d.wave_amplitude > 0:
-        direction = tuple(float(x) for x in np.asarray(d.wave_direction) / np.linalg.norm(
-            d.wave_direction))
-        wave = WaveSpec(d.wave_amplitude, d.wave_period, direction)
-    random = None
-    if np.any(d.random_force):
-        random = RandomSpec(rms_force_n=tuple(float(x) for x in d.random_force))
-    return SimOptions(plant_rate_hz=plant_rate_hz, seed=scenario.seed, wave=wave, random=random)
+    def __init__(self, step: ControlStep, path: Any, slow_every: int,
+                 command_path: Callable[[float, Command], Command] | None = None):
+        self.step, self.path, self.slow_every = step, path, slow_every
+        self.command_path = command_path
+        self.ref = path.sample(0.0, ToolReference())
+        self.tau_m = np.zeros(step.model.n)
+        self.max_tau = 0.0
 
+    def tick(self, i: int, t: float, meas: Any) -> Command:
+        """The scenario's reference at ``t``, then the control step."""
+        self.path.sample(t, self.ref)
+        out = self.step(t, meas, self.ref, slow=i % self.slow_every == 0)
+        self.tau_m = out.tau_m
+        self.max_tau = max(self.max_tau, float(np.max(np.abs(out.tau_m))))
+        command = Command(out.tau_m, out.tau_v)
+        return command if self.command_path is None else self.command_path(t, command)
 
-def scenario_plant(cfg: Any, scenario: Scenario) -> Any:
-    """The config's plant with the scenario's ocean current (when it sets one)."""
-    plant = cfg.plant
-    if scenario.current is not None:
-        env = dataclasses.replace(plant.environment, current=scenario.current)
-        plant = dataclasses.replace(plant, environment=env)
-    return plant
+    def safe_command(self) -> Command:
+        """Zero torque, passive vehicle (after the last tick: the plant does not advance)."""
+        return Command(np.zeros(self.step.model.n))
 
 
 def run(
@@ -111,49 +108,41 @@ def run(
     data = ModelData(model)
     evaluate(model, data, configuration(eta0, q0), np.zeros(model.nv))
     path = trajectory(scenario.reference, data.p_e.copy(), data.R_e.copy())
-    ref = path.sample(0.0, ToolReference())
+    tick = ScenarioTick(step, path, cfg.loop.slow_every, command_path)
 
-    dt = 1.0 / cfg.loop.fast_rate_hz
-    slow_every = cfg.loop.slow_every
     total = scenario.duration if duration is None else duration
-    ticks = int(round(total / dt))
+    rate = cfg.loop.fast_rate_hz
+    clock = LockStep(rate, int(round(total / (1.0 / rate))))
     trace = Trace()
-    max_tau = 0.0
     wall0 = time.perf_counter()
-    next_progress = wall0 + 1.0
+    next_progress = [wall0 + 1.0]
+
+    def record(i: int, wake_us: float, compute_us: float) -> None:
+        if i % metrics_every == 0:
+            _sample(trace, backend, path, eta0, tick.tau_m)
+        if progress is not None and time.perf_counter() > next_progress[0]:
+            progress(i * clock.dt, total)
+            next_progress[0] += 1.0
+
     with backend:
-        for i in range(ticks):
-            t = i * dt
-            meas = backend.read(t, dt)
-            path.sample(t, ref)
-            out = step(t, meas, ref, slow=i % slow_every == 0)
-            command = Command(out.tau_m, out.tau_v)
-            if command_path is not None:
-                command = command_path(t, command)
-            backend.write(t, dt, command)
-            max_tau = max(max_tau, float(np.max(np.abs(out.tau_m))))
-            if i % metrics_every == 0:
-                _sample(trace, backend, t + dt, path, eta0, out.tau_m)
-            if progress is not None and time.perf_counter() > next_progress:
-                progress(t, total)
-                next_progress += 1.0
+        ControlLoop(backend, tick, clock, TimingStats(1), record).run()
     wall = time.perf_counter() - wall0
-    summary = _summary(trace, step.law, ticks, total, wall, max_tau)
+    summary = _summary(trace, step.law, clock.ticks, total, wall, tick.max_tau)
     summary.update(
-        scenario=scenario.name, controller=settings.controller, fast_rate_hz=1.0 / dt,
+        scenario=scenario.name, controller=settings.controller, fast_rate_hz=1.0 / clock.dt,
         plant_rate_hz=plant_rate_hz, vehicle_prediction=settings.vehicle_prediction,
     )
     return summary, trace
 
 
-def _sample(trace: Trace, backend: SimBackend, t: float, path, eta0: np.ndarray, tau_m) -> None:
+def _sample(trace: Trace, backend: SimBackend, path: Any, eta0: np.ndarray, tau_m) -> None:
     truth = backend.truth()
     ref = path.sample(truth.t, ToolReference())
     trace.t.append(truth.t)
     trace.ee_error.append(float(np.linalg.norm(truth.p_e - ref.p)))
     trace.ee_orientation_error.append(float(np.linalg.norm(so3_log(ref.R.T @ truth.R_e))))
     offset = truth.eta - eta0
-    offset[3:] = (offset[3:] + math.pi) % (2 * math.pi) - math.pi
+    offset[3:] = wrap_angle(offset[3:])
     trace.vehicle_offset.append(offset)
     trace.vehicle_velocity.append(float(np.linalg.norm(truth.nu[:3])))
     trace.tau_m.append(np.array(tau_m, float))

@@ -7,9 +7,10 @@ frame, and turned into a :mod:`uvmsd.trajectory` by :func:`trajectory`.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
@@ -17,6 +18,9 @@ from .config.engine import Issue, Section, array, load_named, param, section, sh
 from .config.joints import joint_angle_issues
 from .control.linalg import so3_exp
 from .trajectory import Hold, Periodic, ToolLimits, ToolMove, Trajectory, at_rest
+
+if TYPE_CHECKING:
+    from sim.backend import SimOptions
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "config" / "scenarios"
 _PLANES = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}
@@ -133,3 +137,41 @@ def trajectory(ref: Reference, p0: np.ndarray, R0: np.ndarray) -> Trajectory:
         e2=axes[j],
         amplitude=np.asarray(ref.amplitude, float),
     )
+
+
+def scenario_settings(cfg: Any, scenario: Scenario, controller: str | None = None) -> Any:
+    """The config's controller settings with the scenario's vehicle gains and ``controller``."""
+    changes: dict[str, Any] = {}
+    if controller is not None:
+        changes["controller"] = controller
+    if scenario.vehicle_gain is not None:
+        changes["K_v"] = tuple(float(k) for k in scenario.vehicle_gain)
+    if scenario.vehicle_damping is not None:
+        changes["K_vd"] = tuple(float(k) for k in scenario.vehicle_damping)
+    return dataclasses.replace(cfg.control, **changes) if changes else cfg.control
+
+
+def scenario_plant(cfg: Any, scenario: Scenario) -> Any:
+    """The config's plant with the scenario's ocean current (when it sets one)."""
+    plant = cfg.plant
+    if scenario.current is not None:
+        env = dataclasses.replace(plant.environment, current=scenario.current)
+        plant = dataclasses.replace(plant, environment=env)
+    return plant
+
+
+def sim_options(scenario: Scenario, plant_rate_hz: float) -> SimOptions:
+    """The simulator options of ``scenario`` (seed, wave, random disturbance)."""
+    from sim.backend import SimOptions
+    from sim.disturbance import RandomSpec, WaveSpec
+
+    d = scenario.disturbance
+    wave = None
+    if d.wave_amplitude > 0:
+        direction = tuple(float(x) for x in np.asarray(d.wave_direction) / np.linalg.norm(
+            d.wave_direction))
+        wave = WaveSpec(d.wave_amplitude, d.wave_period, direction)
+    random = None
+    if np.any(d.random_force):
+        random = RandomSpec(rms_force_n=tuple(float(x) for x in d.random_force))
+    return SimOptions(plant_rate_hz=plant_rate_hz, seed=scenario.seed, wave=wave, random=random)

@@ -249,6 +249,7 @@ class Observed:
     t1_ns: int
     ticks: int = 0
     modes: list[str] = field(default_factory=list)  # in order, consecutive repeats folded
+    mode_t: list[float] = field(default_factory=list)  # the loop time (s) each of modes began
     degraded: int = 0
     stale: int = 0
     safe: int = 0
@@ -314,7 +315,7 @@ def observe(record_dir: Path, windows: list[tuple[str, int, int]], tau_max: np.n
             o = obs[i]
             if m.topic == "/state":
                 rows[i].append((m.log_time, d["mode"], d["flags"], d["ee_error"], ratio,
-                                d["compute_us"], d["q"], d["qdot"]))
+                                d["compute_us"], d["q"], d["qdot"], d["t"]))
             elif m.topic == "/events":
                 o.events[d.get("kind", "")] += 1
                 o.timeline.append((m.log_time, d))
@@ -328,10 +329,11 @@ def observe(record_dir: Path, windows: list[tuple[str, int, int]], tau_max: np.n
         if not r:
             continue
         o.ticks = len(r)
-        for _, mode, *_ in r:
+        for _, mode, *_, t in r:
             name = _MODES[mode] if 0 <= mode < len(_MODES) else str(mode)
             if not o.modes or o.modes[-1] != name:
                 o.modes.append(name)
+                o.mode_t.append(t)
         flags = np.array([x[2] for x in r], dtype=np.int64)
         modes = np.array([x[1] for x in r])
         o.degraded = int(np.count_nonzero(flags & _DEGRADED))
@@ -426,17 +428,21 @@ def recovers(o: Observed, base: Observed, counters: dict) -> list[str]:
 
 
 def homes(o: Observed, base: Observed, counters: dict) -> list[str]:
-    """The ``home`` command: a joint move that reaches home within its planned duration +
-    10 % (the ``joint_move`` event's ``duration_s`` to ``posture_reached``); no fault."""
+    """The ``home`` command: a joint move (TRACK) that reaches home (``posture_reached``, back
+    to HOLD) within its planned duration (the ``joint_move`` event's ``duration_s``) + 10 %,
+    timed on the loop's own clock (the records' ``t``: the events' log times carry the
+    supervisor's and the publisher's delays, which a loaded machine stretches); no fault."""
     out = []
-    start = [(ns, d) for ns, d in o.timeline if d.get("kind") == "joint_move"]
-    done = [ns for ns, d in o.timeline if d.get("kind") == "posture_reached"]
+    start = [d for _, d in o.timeline if d.get("kind") == "joint_move"]
+    done = [d for _, d in o.timeline if d.get("kind") == "posture_reached"]
     if o.faults:
         out.append(f"faulted: {o.faults}")
-    if not start or not done:
-        return out + [f"no joint move to home reached (events {dict(o.events)})"]
-    took = (done[-1] - start[-1][0]) / 1e9
-    planned = float(start[-1][1].get("duration_s", math.nan))
+    track = [k for k, m in enumerate(o.modes[:-1]) if m == "TRACK" and o.modes[k + 1] == "HOLD"]
+    if not start or not done or not track:
+        return out + [f"no joint move to home reached (events {dict(o.events)}, modes "
+                      f"{o.modes})"]
+    took = o.mode_t[track[-1] + 1] - o.mode_t[track[-1]]
+    planned = float(start[-1].get("duration_s", math.nan))
     if not took <= 1.1 * planned + 0.05:
         out.append(f"home reached in {took:.2f} s > planned {planned:.2f} s + 10 %")
     return out

@@ -1,16 +1,20 @@
-"""`uvmsd bench hil`: the HIL loopback — latency from a MAVLink state message to the CAN command
-computed from it, and the CAN bus load measured against the computed one.
+"""`uvmsd bench hil`: the daemon over the HIL loopback — latency from a MAVLink state message to
+the CAN command computed from it, the CAN bus load measured against the computed one, and the
+TRUE tool error against the same scenario in lock-step.
 
 Set-up (:class:`HilRig`): ``uvmsd canhub`` and ``uvmsd sim-server`` as subprocesses on loopback,
-the :class:`drivers.backend.HardwareBackend` in this process, and a real-time closed loop
-(:func:`realtime_loop`: read -> vehicle estimator -> evaluate -> slow/fast controller -> write,
-absolute deadlines) on the ``reach`` scenario. The sim-server stamps each ATTITUDE with the
+the :class:`drivers.backend.HardwareBackend` in this process, and on it the DAEMON's own loop
+(:func:`daemon_run`: :class:`uvmsd.daemon.Daemon` with its tick, modes, watchdogs and real-time
+executive, telemetry off) running the scenario. The sim-server stamps each ATTITUDE with the
 moment it sends it (``time_boot_ms``, boot = its ``boot_monotonic``; CLOCK_MONOTONIC is shared by
 the processes), so the latency of a message is ``(time the first write using it returned) -
-(boot + time_boot_ms)``: the transport, the wait for the next tick and the tick's computation.
-Resolution 1 ms (``time_boot_ms``). The bus load is the hub's frame and byte count over the run
-(SIGUSR1 statistics), ``47 + 8 dlc`` bits per frame (no stuffing), against
-:func:`drivers.can.bus_loads` (nominal and worst-case stuffing).
+(boot + time_boot_ms)`` (:class:`LatencyProbe`): the transport, the wait for the next tick and
+the tick's computation. Resolution 1 ms (``time_boot_ms``). The bus load is the hub's frame and
+byte count over the run (SIGUSR1 statistics), ``47 + 8 dlc`` bits per frame (no stuffing),
+against :func:`drivers.can.bus_loads` (nominal and worst-case stuffing). The TRUE tool error is
+the sim-server's tool-point trace against the reference the daemon tracked, over the scenario
+from the moment the daemon started it; the lock-step figure is :func:`uvmsd.closedloop.run`
+of the same scenario and duration.
 """
 
 from __future__ import annotations
@@ -22,26 +26,22 @@ import os
 import signal
 import subprocess
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..backend import Backend, Command
-from ..closedloop import scenario_settings
+from ..backend import Backend, Command, Measurements
 from ..control.types import ToolReference
-from ..daemon.step import ControlStep
 from ..errors import ProcessError
-from ..model import build_model
-from ..scenario import Scenario, load_scenario, trajectory
+from ..scenario import load_scenario
 from .procs import read_event, spawn, stop
 
 NAME = "hil"
-HELP = "HIL loopback: MAVLink-to-CAN latency (p50/p99) and CAN bus load, measured vs computed"
+HELP = ("the daemon over the HIL loopback: MAVLink-to-CAN latency (p50/p99), CAN bus load "
+        "measured vs computed, tool error vs lock-step")
 
 HIL_CONFIG = Path(__file__).resolve().parents[2] / "config" / "odin-hil.yaml"
-Tick = Callable[[int, float, Backend], None]
 
 
 def with_ports(cfg: Any, mavlink_url: str, can_port: int) -> Any:
@@ -123,63 +123,87 @@ def wait_for_state(backend: Backend, timeout: float) -> bool:
     return False
 
 
-def realtime_loop(cfg: Any, backend: Backend, scenario: Scenario, duration: float,
-                  controller: str | None = None, on_tick: Tick | None = None) -> dict[str, Any]:
-    """The closed loop of :func:`uvmsd.closedloop.run` against an active ``backend`` in real
-    time: the fast task every ``1 / loop.fast_rate_hz`` (absolute deadlines), the slow task
-    every ``loop.slow_every`` ticks; the reference starts from the first measured tool pose.
+class LatencyProbe(Backend):
+    """``backend`` (a :class:`~drivers.backend.HardwareBackend`) as it is, with the latency of
+    each new MAVLink attitude timed at the first write after it arrived: ``latencies`` (s,
+    ``boot`` = the sim-server's ``boot_monotonic``). The lifecycle is the wrapped backend's."""
 
-    Returns the MEASURED tool errors (m, tool point at the estimated state vs the reference:
-    ``ee_rms_error_m``, ``ee_final_error_m`` = mean over the last second), the tick overruns,
-    the loop start ``t0`` (monotonic s) and the reference (``path``, time since ``t0``).
-    ``on_tick(i, t_after_write, backend)`` runs after each write (measurements).
-    """
-    model = build_model(cfg.plant)
-    step = ControlStep(model, scenario_settings(cfg, scenario, controller))
-    period = 1.0 / cfg.loop.fast_rate_hz
-    slow_every = cfg.loop.slow_every
-    ticks = int(round(duration / period))
-    ref = ToolReference()
-    errors = np.zeros(ticks)
-    overruns = 0
-    path = None
-    t0 = time.monotonic()
-    next_tick = t0
-    for i in range(ticks):
-        t = time.monotonic() - t0
-        meas = backend.read(t, period)
-        est = step.state(t, meas, t - float(np.min(meas.joints.stamp)))
-        data = step.evaluate(est)
-        if path is None:
-            path = trajectory(scenario.reference, data.p_e.copy(), data.R_e.copy())
-        path.sample(t, ref)
-        out = step.control(t, est, ref, slow=i % slow_every == 0)
-        backend.write(t, period, Command(out.tau_m, out.tau_v))
-        errors[i] = float(np.linalg.norm(data.p_e - ref.p))
-        if on_tick is not None:
-            on_tick(i, time.monotonic(), backend)
-        next_tick += period
-        delay = next_tick - time.monotonic()
-        if delay > 0:
-            time.sleep(delay)
-        else:
-            overruns += 1
-    last = errors[-max(int(round(1.0 / period)), 1):]
-    return {
-        "ee_rms_error_m": float(np.sqrt(np.mean(errors**2))),
-        "ee_final_error_m": float(np.mean(last)),
-        "ticks": ticks, "overruns": overruns, "faults": step.law.fault_count,
-        "t0": t0, "path": path,
-    }
+    def __init__(self, backend: Any, boot: float):
+        super().__init__()
+        self.inner, self.boot = backend, boot
+        self.state = backend.state
+        self.latencies: list[float] = []
+        self._seen = backend.mavlink.attitude_time
+
+    def read(self, t: float, dt: float) -> Measurements:
+        return self.inner.read(t, dt)
+
+    def _write(self, t: float, dt: float, command: Command) -> bool:
+        ok = self.inner.write(t, dt, command)
+        newest = self.inner.mavlink.attitude_time
+        if newest != self._seen:
+            self._seen = newest
+            self.latencies.append(time.monotonic() - (self.boot + newest))
+        return ok
+
+    def stats(self) -> dict[str, Any]:
+        return self.inner.stats()
+
+    def _on_configure(self) -> None:
+        self.inner.configure()
+
+    def _on_activate(self) -> None:
+        self.inner.activate()
+
+    def _on_deactivate(self) -> None:
+        self.inner.deactivate()
+
+    def _on_shutdown(self) -> None:
+        self.inner.shutdown()
 
 
-def true_errors(final: dict, path: Any, t0: float, since: float = 0.0,
-                until: float = math.inf) -> np.ndarray:
-    """Errors (m) of the sim-server's TRUE tool-point trace against ``path`` (its time is
-    ``t - t0``, ``t0`` the loop's start, monotonic s) for the samples with ``since <= t - t0
-    <= until`` (s)."""
+@dataclasses.dataclass
+class DaemonRun:
+    """What :func:`daemon_run` gives: the daemon's exit summary (`uvmsd run --json`), the
+    reference it tracked (``path``, sampled at backend time = monotonic s, ``None`` when no plan
+    started), when the plan started (``t0``) and when the daemon began STOPPING (``t_stop``),
+    monotonic s."""
+
+    summary: dict[str, Any]
+    path: Any
+    t0: float
+    t_stop: float
+
+
+def daemon_run(cfg: Any, backend: Backend, scenario: str,
+               duration: float | None = None) -> DaemonRun:
+    """The daemon of ``cfg`` on the active ``backend`` running ``scenario`` (the daemon's own
+    loop: real-time executive, modes, watchdogs; telemetry off, no signal handlers) until the
+    scenario is done, or for ``duration`` s when given. Not real-time (the daemon's control
+    thread is); returns when the daemon has stopped."""
+    from ..daemon import Daemon, RunOptions
+
+    daemon = Daemon(cfg, RunOptions(duration=duration, scenario=scenario, telemetry=False,
+                                    signals=False), backend=backend)
+    plan, started = daemon.tick.plan, []
+    assert plan is not None
+
+    def recorded(t0: float, p0: np.ndarray, R0: np.ndarray) -> Any:
+        path = plan(t0, p0, R0)
+        started.append((t0, path))
+        return path
+
+    daemon.tick.plan = recorded
+    summary = daemon.run()
+    t0, path = started[-1] if started else (math.nan, None)
+    return DaemonRun(summary, path, t0, daemon.tick.modes.since)
+
+
+def true_errors(final: dict, path: Any, since: float, until: float) -> np.ndarray:
+    """Errors (m) of the sim-server's TRUE tool-point trace against ``path`` (both on the
+    monotonic clock, s) for the samples with ``since <= t <= until``."""
     trace = final.get("trace", {})
-    t = np.asarray(trace.get("t", []), float) - t0
+    t = np.asarray(trace.get("t", []), float)
     p = np.asarray(trace.get("p_e", []), float).reshape(-1, 3)
     keep = (t >= since) & (t <= until)
     ref = ToolReference()
@@ -187,12 +211,16 @@ def true_errors(final: dict, path: Any, t0: float, since: float = 0.0,
                      for tk, pk in zip(t[keep], p[keep], strict=True)])
 
 
-def true_summary(final: dict, result: dict, duration: float) -> dict[str, float]:
-    """TRUE tool error of a :func:`realtime_loop` run of ``duration`` s from the sim-server's
-    trace: RMS and the mean over the last second (m); ``nan`` without a trace."""
-    t0, path = result["t0"], result["path"]
-    err = true_errors(final, path, t0, 0.0, duration)
-    last = true_errors(final, path, t0, duration - 1.0, duration)
+def true_summary(final: dict, run: DaemonRun, duration: float) -> dict[str, float]:
+    """TRUE tool error of the daemon's run from the sim-server's trace over ``duration`` s of
+    the scenario (cut where the daemon began stopping): RMS and the mean over the last second
+    (m); ``nan`` without a trace or a plan."""
+    nan = {"ee_true_rms_error_m": math.nan, "ee_true_final_error_m": math.nan}
+    if run.path is None:
+        return nan
+    until = min(run.t0 + duration, run.t_stop)
+    err = true_errors(final, run.path, run.t0, until)
+    last = true_errors(final, run.path, until - 1.0, until)
     return {"ee_true_rms_error_m": float(np.sqrt(np.mean(err**2))) if err.size else math.nan,
             "ee_true_final_error_m": float(np.mean(last)) if last.size else math.nan}
 
@@ -201,42 +229,39 @@ def _percentile(x: list[float], q: float) -> float:
     return float(np.percentile(x, q)) if x else math.nan
 
 
-def run(cfg: Any, duration: float = 8.0, scenario: str = "reach",
+def run(cfg: Any, duration: float | None = None, scenario: str = "reach",
         config_path: str | os.PathLike[str] = HIL_CONFIG) -> dict[str, Any]:
-    """The benchmark (figures in ms and fractions of the bitrate); ``config_path`` is the file
-    the sim-server reads (the same plant as ``cfg``)."""
+    """The benchmark (figures in ms, us, m and fractions of the bitrate); ``duration`` (s,
+    default the scenario's); ``config_path`` is the file the sim-server reads (the same plant as
+    ``cfg``)."""
     from drivers.can import bus_loads
 
+    from ..closedloop import run as lockstep
+
     sc = load_scenario(scenario, cfg)
-    latencies: list[float] = []
+    seconds = sc.duration if duration is None else duration
     with HilRig(cfg, config_path, sim_args=("--scenario", scenario, "--rate", "ATTITUDE=50",
                                "--trace-hz", "50")) as rig:
-        backend = rig.backend
-        backend.activate()
-        if not wait_for_state(backend, 10.0):
+        rig.backend.activate()
+        if not wait_for_state(rig.backend, 10.0):
             raise ProcessError("HIL: no vehicle or joint state from the sim-server")
-        seen = [backend.mavlink.attitude_time]
-
-        def on_tick(i: int, t_after: float, be: Backend) -> None:
-            newest = be.mavlink.attitude_time
-            if newest != seen[0]:
-                seen[0] = newest
-                latencies.append(t_after - (rig.boot + newest))
-
+        probe = LatencyProbe(rig.backend, rig.boot)
         before = rig.hub_stats()
-        result = realtime_loop(rig.cfg, backend, sc, duration, on_tick=on_tick)
+        result = daemon_run(rig.cfg, probe, scenario, duration)
         after = rig.hub_stats()
-        backend.deactivate()
-        stats = backend.stats()
+        stats = probe.stats()
         rig_cfg = rig.cfg
+    reference, _ = lockstep(cfg, sc, duration=seconds)
+    summary = result.summary
     span = after["monotonic"] - before["monotonic"]
     frames = after["frames_in"] - before["frames_in"]
     data_bytes = after["payload_bytes"] - before["payload_bytes"]
     bitrate = rig_cfg.backend.can.buses[0].bitrate
     computed = bus_loads(rig_cfg.backend.can, rig_cfg.loop.fast_rate_hz)[0]
-    lat_ms = [1e3 * x for x in latencies]
+    lat_ms = [1e3 * x for x in probe.latencies]
+    true = true_summary(rig.final, result, seconds)
     return {
-        "scenario": scenario, "duration_s": duration,
+        "scenario": scenario, "duration_s": seconds,
         "fast_rate_hz": rig_cfg.loop.fast_rate_hz,
         "latency_samples": len(lat_ms),
         "latency_p50_ms": round(_percentile(lat_ms, 50), 3),
@@ -246,15 +271,22 @@ def run(cfg: Any, duration: float = 8.0, scenario: str = "reach",
         "can_load_measured": round((47 * frames + 8 * data_bytes) / span / bitrate, 4),
         "can_load_computed": round(computed.nominal, 4),
         "can_load_computed_worst": round(computed.worst, 4),
-        "ee_rms_error_m": result["ee_rms_error_m"],
-        **true_summary(rig.final, result, duration),
-        "overruns": result["overruns"], "ticks": result["ticks"],
+        "ee_rms_error_m": summary["ee_rms_error_m"],
+        **true,
+        "lockstep_ee_rms_error_m": reference["ee_rms_error_m"],
+        "hil_over_lockstep": true["ee_true_rms_error_m"] / reference["ee_rms_error_m"],
+        "overruns": summary["overruns"], "ticks": summary["ticks"],
+        "skipped": summary["skipped"],
+        "wake_p99_us": summary["wake_p99_us"], "compute_p50_us": summary["compute_p50_us"],
+        "compute_p99_us": summary["compute_p99_us"],
+        "faults": summary["faults"], "stop_reason": summary["stop_reason"],
         "can_unanswered": stats["can"]["unanswered"],
     }
 
 
 def add_arguments(parser: Any) -> None:
-    parser.add_argument("--duration", type=float, default=8.0, help="closed-loop seconds")
+    parser.add_argument("--duration", type=float, default=None,
+                        help="closed-loop seconds (default: the scenario's)")
     parser.add_argument("--scenario", default="reach", help="scenario (default reach)")
 
 

@@ -19,11 +19,10 @@ from typing import Any
 import numpy as np
 
 from ..backend import Command
-from ..closedloop import scenario_plant, scenario_settings, sim_options
 from ..control.types import ToolReference
 from ..daemon.step import ControlStep
 from ..model import ModelData, build_model, configuration, evaluate
-from ..scenario import load_scenario, trajectory
+from ..scenario import load_scenario, scenario_plant, scenario_settings, sim_options, trajectory
 from .timing import stats
 
 NAME = "tick"

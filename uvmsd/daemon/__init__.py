@@ -4,7 +4,9 @@
   evaluate -> slow/fast control);
 - :mod:`.tick`: :class:`DaemonTick`, modes, watchdogs, reference and torque safety around it
   (no clock, no thread: testable in lock-step);
-- :mod:`.executive`: :class:`Executive`, the control thread on absolute deadlines;
+- :mod:`.executive`: :class:`ControlLoop`, the one loop of every run (read -> tick -> write ->
+  record) on a real-time or lock-step clock, and :class:`Executive`, the control thread running
+  it on absolute deadlines;
 - :mod:`.daemon`: :class:`Daemon`, set-up, supervisor, signals, sd_notify, summary;
 - :mod:`.modes`, :mod:`.safety`, :mod:`.timing`, :mod:`.rt`, :mod:`.notify`, :mod:`.mission`,
   :mod:`.link`.

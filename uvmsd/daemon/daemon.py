@@ -75,8 +75,7 @@ def make_backend(cfg: Any, model: Any, scenario: Any = None, mission: Mission | 
         return HardwareBackend.from_config(cfg)
     from sim.backend import SimBackend, SimOptions, passive_equilibrium
 
-    from ..closedloop import sim_options
-    from ..scenario import Initial
+    from ..scenario import Initial, sim_options
 
     initial = Initial()
     options = SimOptions(plant_rate_hz=max(1000.0, cfg.loop.fast_rate_hz))
@@ -127,9 +126,11 @@ class _Ended:
 
 
 class Daemon:
-    """The daemon for ``cfg`` (see the module doc); ``run()`` returns the exit summary."""
+    """The daemon for ``cfg`` (see the module doc) on ``backend`` (default: the config's,
+    :func:`make_backend`; the HIL bench passes its own); ``run()`` returns the exit summary."""
 
-    def __init__(self, cfg: Any, options: RunOptions | None = None):
+    def __init__(self, cfg: Any, options: RunOptions | None = None,
+                 backend: Backend | None = None):
         self.cfg = cfg
         self.options = opts = options or RunOptions()
         scenario = mission = None
@@ -142,7 +143,7 @@ class Daemon:
             mission = load_mission(mission_name, cfg)
         plant, settings = cfg.plant, cfg.control
         if scenario is not None:
-            from ..closedloop import scenario_plant, scenario_settings
+            from ..scenario import scenario_plant, scenario_settings
 
             plant, settings = scenario_plant(cfg, scenario), scenario_settings(cfg, scenario)
         self.model = build_model(plant)
@@ -153,7 +154,7 @@ class Daemon:
         if start and start not in known:
             raise UvmsError(f"posture {start!r}: not in the config's postures "
                             f"({', '.join(sorted(known))})")
-        self.backend = make_backend(cfg, self.model, scenario, mission)
+        self.backend = backend or make_backend(cfg, self.model, scenario, mission)
         self.tick = DaemonTick(self.model, settings, cfg.loop, _plan(cfg, scenario, mission),
                                exit_when_done=exit_when_done, stop_after=duration,
                                postures=known, start_posture=start)

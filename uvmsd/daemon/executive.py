@@ -1,51 +1,193 @@
-"""The control thread: a multirate cyclic executive on absolute deadlines.
+"""The control loop, the one every run goes through: read the measurements -> tick -> write the
+command -> record, ticked by a clock. The clock is the only thing that differs between runs:
 
-Each fast tick: wait for the deadline (sleep, then spin the last ``spin_us``), read the backend
-(the simulated plant advances to now IN this thread), run :meth:`DaemonTick.tick`, write the
-command, hand the tick's record to the telemetry ring (a shared-memory slot: no serialization
-here), record the timing. Deadlines advance by whole periods (``next += period``); a tick that
-ends after the next deadline is an overrun, and deadlines lost entirely are skipped (counted)
-rather than run late one after another, so the phase of the slow task is kept.
+- :class:`RealTime`, the daemon's (and so the loop and HIL benches'): absolute deadlines
+  (``next += period``) on CLOCK_MONOTONIC, sleep to ``spin_us`` before the deadline, then spin.
+  A tick that ends after the next deadline is an overrun, and deadlines lost entirely are
+  skipped (counted) rather than run late one after another, so the phase of the slow task is
+  kept; the backend time is the wake-up time.
+- :class:`LockStep`, `uvmsd sim`'s: simulated time ``t = i dt``, no waiting (faster than real
+  time); the plant advances when the backend is read.
 
-Nothing else runs on this thread, and nothing CPU-heavy runs beside it in the process: the
-supervisor (status, sd_notify, commands) wakes a few times a second for microseconds.
+:class:`Executive` runs the loop on a :class:`RealTime` clock on its own thread (the daemon's
+control thread), with the tick's record handed to the telemetry ring (a shared-memory slot: no
+serialization here). Nothing else runs on that thread, and nothing CPU-heavy runs beside it in
+the process: the supervisor (status, sd_notify, commands) wakes a few times a second for
+microseconds.
 """
 
 from __future__ import annotations
 
 import threading
 import time
-from typing import Any
+from collections.abc import Callable
+from typing import Any, Protocol
 
-from ..backend import Backend
+from ..backend import Backend, Command, Measurements
 from ..config.loop import RealtimeConfig
 from .rt import StepReport, thread_setup
-from .tick import DaemonTick
 from .timing import TimingStats, wait_until
 
 
+class Tick(Protocol):
+    """What the loop ticks: :class:`~uvmsd.daemon.tick.DaemonTick`, or the lock-step run's."""
+
+    finished: bool  # True: the loop ends after this tick
+
+    def tick(self, i: int, t: float, meas: Measurements) -> Command:
+        """The command of fast tick ``i`` at backend time ``t`` (s; real-time)."""
+        ...
+
+    def safe_command(self) -> Command:
+        """The safe action, written when the loop ends however it ends."""
+        ...
+
+
+Record = Callable[[int, float, float], None]
+"""``record(i, wake_us, compute_us)`` after tick ``i``'s write: how late it woke after its
+deadline and how long from the wake-up to the write returning (us)."""
+
+
+class RealTime:
+    """Absolute deadlines every ``1 / rate_hz`` on ``now`` (monotonic ns): sleep, then spin the
+    last ``spin_us`` (real-time)."""
+
+    running = True
+
+    def __init__(self, rate_hz: float, spin_us: float = 0.0, now=time.monotonic_ns):
+        self.period_ns = int(round(1e9 / rate_hz))
+        self.dt = self.period_ns * 1e-9
+        self.spin_ns = int(spin_us * 1e3)
+        self.now = now
+        self.i = 0
+        self.deadline = 0
+
+    def start(self) -> float:
+        """The first deadline one period from now; returns the time now (s)."""
+        now = self.now()
+        self.i, self.deadline = 0, now + self.period_ns
+        return now * 1e-9
+
+    def wait(self) -> tuple[float, int, int]:
+        """Wait for the deadline of tick ``i``: its time (s), the wake-up (ns) and how late
+        that was (ns)."""
+        woke = wait_until(self.deadline, self.spin_ns, self.now)
+        return woke * 1e-9, woke, woke - self.deadline
+
+    def advance(self, end: int, stats: TimingStats) -> None:
+        """The next deadline after a tick that ended at ``end`` (ns): an overrun when it has
+        passed, and whole periods lost are skipped."""
+        period = self.period_ns
+        self.deadline += period
+        self.i += 1
+        if end > self.deadline:
+            stats.overruns += 1
+            while self.deadline + period <= end:
+                self.deadline += period
+                self.i += 1
+                stats.skipped += 1
+
+
+class LockStep:
+    """``ticks`` ticks of simulated time ``t = i / rate_hz`` back to back; ``now`` (ns, wall)
+    only times them."""
+
+    def __init__(self, rate_hz: float, ticks: int, now=time.perf_counter_ns):
+        self.dt = 1.0 / rate_hz
+        self.ticks = ticks
+        self.now = now
+        self.i = 0
+
+    @property
+    def running(self) -> bool:
+        """Ticks are left."""
+        return self.i < self.ticks
+
+    def start(self) -> float:
+        """Simulated time 0."""
+        self.i = 0
+        return 0.0
+
+    def wait(self) -> tuple[float, int, int]:
+        """Tick ``i``'s simulated time (s), the wall time now (ns), never late."""
+        return self.i * self.dt, self.now(), 0
+
+    def advance(self, end: int, stats: TimingStats) -> None:
+        """The next tick."""
+        self.i += 1
+
+
+Clock = RealTime | LockStep
+
+
+class ControlLoop:
+    """``tick`` against ``backend`` on ``clock`` (see the module doc); ``run()`` on the calling
+    thread until the tick is finished, the clock has run out or ``stop()`` is called (any
+    thread). The safe action is written at the end whatever ended it; an exception propagates
+    after that. ``last_tick_ns`` (clock ns) says when the last tick ended."""
+
+    def __init__(self, backend: Backend, tick: Tick, clock: Clock, stats: TimingStats,
+                 record: Record | None = None):
+        self.backend, self.tick, self.clock, self.stats = backend, tick, clock, stats
+        self.record = record
+        self.last_tick_ns = 0
+        self._stop = False
+
+    def stop(self) -> None:
+        """End the loop after the tick in progress (any thread)."""
+        self._stop = True
+
+    def run(self) -> None:
+        """Read -> tick -> write -> record each tick (real-time)."""
+        backend, tick, clock, stats, record = (self.backend, self.tick, self.clock, self.stats,
+                                               self.record)
+        now, dt = clock.now, clock.dt
+        t = clock.start()
+        try:
+            while clock.running and not self._stop:
+                i = clock.i
+                t, woke, late = clock.wait()
+                backend.write(t, dt, tick.tick(i, t, backend.read(t, dt)))
+                wake_us = late * 1e-3
+                if record is not None:
+                    record(i, wake_us, (now() - woke) * 1e-3)
+                end = now()
+                stats.record(wake_us, (end - woke) * 1e-3)
+                self.last_tick_ns = end
+                if tick.finished:
+                    break
+                clock.advance(end, stats)
+        finally:
+            backend.write(t, dt, tick.safe_command())
+
+
 class Executive:
-    """Runs ``tick`` at ``rate_hz`` against ``backend`` on its own thread (``start``/``join``).
+    """Runs ``tick`` at ``rate_hz`` against ``backend`` on its own thread (``start``/``join``):
+    the :class:`ControlLoop` on a :class:`RealTime` clock, each tick's record to ``link``.
 
     ``abort()`` (any thread) ends the loop at the next tick with the safe action. ``done`` is set
     when the thread has ended; ``error`` holds an exception that ended it (the safe action is
     still written). ``last_tick_ns`` (monotonic) says when the last tick finished.
     """
 
-    def __init__(self, backend: Backend, tick: DaemonTick, rate_hz: float, rt: RealtimeConfig,
+    def __init__(self, backend: Backend, tick: Any, rate_hz: float, rt: RealtimeConfig,
                  link: Any = None, window: int = 5000, clock=time.monotonic_ns):
-        self.backend, self.tick, self.rt, self.link = backend, tick, rt, link
-        self.period_ns = int(round(1e9 / rate_hz))
-        self.dt = self.period_ns * 1e-9
-        self.clock = clock
-        self.stats = TimingStats(window)
+        self.rt, self.link = rt, link
+        self.loop = ControlLoop(backend, tick, RealTime(rate_hz, rt.spin_us, clock),
+                                TimingStats(window))
+        self.period_ns = self.loop.clock.period_ns
+        self.dt = self.loop.clock.dt
+        self.stats = self.loop.stats
         self.reports: list[StepReport] = []
         self.done = threading.Event()
         self.started = threading.Event()
         self.error: BaseException | None = None
-        self.last_tick_ns = 0
-        self._abort = False
         self._thread: threading.Thread | None = None
+
+    @property
+    def last_tick_ns(self) -> int:
+        """When the last tick ended (monotonic ns)."""
+        return self.loop.last_tick_ns
 
     def start(self) -> None:
         """Start the control thread (not real-time)."""
@@ -54,7 +196,7 @@ class Executive:
 
     def abort(self) -> None:
         """Stop at the next tick with the safe action (any thread)."""
-        self._abort = True
+        self.loop.stop()
 
     def join(self, timeout: float | None = None) -> bool:
         """Wait for the thread; True when it has ended."""
@@ -65,43 +207,21 @@ class Executive:
     def _run(self) -> None:
         rt = self.rt
         self.reports = thread_setup(rt.priority, tuple(rt.cpus), rt.timer_slack_ns)
-        backend, tick, stats, clock = self.backend, self.tick, self.stats, self.clock
         link = self.link if getattr(self.link, "active", True) else None
-        period, spin, dt = self.period_ns, int(rt.spin_us * 1e3), self.dt
-        t = clock() * 1e-9
+        if link is not None:
+            tick = self.loop.tick
+
+            def publish(i: int, wake_us: float, compute_us: float) -> None:
+                rec = link.claim()
+                if rec is not None:
+                    tick.fill(rec, wake_us, compute_us)
+                    link.commit()
+
+            self.loop.record = publish
         try:
-            deadline = clock() + period
-            i = 0
             self.started.set()
-            while not self._abort:
-                now = wait_until(deadline, spin, clock)
-                t = now * 1e-9
-                meas = backend.read(t, dt)
-                backend.write(t, dt, tick.tick(i, t, meas))
-                written = clock()
-                wake_us = (now - deadline) * 1e-3
-                if link is not None:
-                    rec = link.claim()
-                    if rec is not None:
-                        tick.fill(rec, wake_us, (written - now) * 1e-3)
-                        link.commit()
-                end = clock()
-                stats.record(wake_us, (end - now) * 1e-3)
-                self.last_tick_ns = end
-                if tick.finished:
-                    break
-                deadline += period
-                i += 1
-                if end > deadline:
-                    stats.overruns += 1
-                    while deadline + period <= end:  # whole periods lost: skip them
-                        deadline += period
-                        i += 1
-                        stats.skipped += 1
-        except BaseException as e:  # noqa: BLE001 - the actuators must get the safe action
+            self.loop.run()
+        except BaseException as e:  # noqa: BLE001 - the safe action was written; report it
             self.error = e
         finally:
-            try:
-                backend.write(t, dt, tick.safe_command())
-            finally:
-                self.done.set()
+            self.done.set()
