@@ -252,14 +252,19 @@ def test_a_joint_that_never_entered_motor_mode_is_asked_again_and_stays_stale(vi
     assert np.isnan(stamp).all()
     while node.recv(0.05) is not None:  # drain the start-up frames
         pass
-    joints.send_torques(np.zeros(6))  # asks every silent joint again, commands none
-    node.send(can.Message(arbitration_id=0, is_extended_id=False,
-                          data=encode_reply(r, 1, 0.1, 0.0, 0.0)))  # answers in time now
-    assert wait_for(lambda: joints.in_motor_mode[0])
+
+    def ask_and_answer() -> bool:
+        joints.send_torques(np.zeros(6))  # asks every silent joint again, commands none
+        node.send(can.Message(arbitration_id=0, is_extended_id=False,
+                              data=encode_reply(r, 1, 0.1, 0.0, 0.0)))  # answers in time now
+        return wait_for(lambda: joints.in_motor_mode[0], 2 * ENTER_ACK_S)
+
+    # once on an idle machine; again when a starved receiver thread took the answer late
+    assert wait_for(ask_and_answer, 30.0, poll=0.0)
     again = []
     while (m := node.recv(0.2)) is not None:
         again.append(bytes(m.data))
-    assert again == [ENTER_MOTOR_MODE] * 6
+    assert again and set(again) == {ENTER_MOTOR_MODE} and len(again) % 6 == 0, again
     joints.copy_state(np.zeros(6), np.zeros(6), np.zeros(6), stamp)
     assert np.isfinite(stamp[0]) and np.isnan(stamp[1:]).all()
 

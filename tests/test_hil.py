@@ -41,13 +41,10 @@ def test_reach_over_mavlink_and_can():
     scenario = load_scenario("reach")
     reference, _ = lockstep(CFG, scenario)
     with HilRig(CFG, sim_args=("--scenario", "reach", "--rate", "ATTITUDE=50",
-                               "--trace-hz", "50")) as rig:
-        backend = rig.backend
-        backend.activate()
-        assert backend.silent_joints == []
-        assert wait_for_state(backend, 10.0)
-        run = daemon_run(rig.cfg, backend, "reach")
-        stats = backend.stats()
+                               "--trace-hz", "50"), sim=False) as rig:
+        # the daemon first, as on a vehicle: it catches the arm as the nodes come up
+        run = daemon_run(rig.cfg, rig.backend, "reach", plant=rig.start_sim)
+        stats = rig.backend.stats()
     final = rig.final
     s = run.summary
     assert s["faults"] == 0 and s["controller_faults"] == 0, s["fault_reason"]

@@ -25,7 +25,9 @@ import math
 import os
 import signal
 import subprocess
+import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +44,7 @@ HELP = ("the daemon over the HIL loopback: MAVLink-to-CAN latency (p50/p99), CAN
         "measured vs computed, tool error vs lock-step")
 
 HIL_CONFIG = Path(__file__).resolve().parents[2] / "config" / "odin-hil.yaml"
+SIM_READY_S = 60.0  # s for the sim-server to start (imports, model; a loaded machine)
 
 
 def with_ports(cfg: Any, mavlink_url: str, can_port: int) -> Any:
@@ -59,13 +62,15 @@ class HilRig:
     """canhub + sim-server subprocesses and a configured HardwareBackend (context manager).
 
     On entry: the hub on a free port, the backend configured (MAVLink ``udpin`` on a free
-    loopback port), the sim-server started against both and ready. ``sim_args``: extra
-    sim-server arguments (``--scenario``, ``--rate``, ``--trace-hz``). On exit everything is
-    shut down and the sim-server's final JSON (true state, trace) is in ``final``.
+    loopback port), the sim-server started against both and ready (later, by
+    :meth:`start_sim`, with ``sim=False``: the daemon first, as on a vehicle). ``sim_args``:
+    extra sim-server arguments (``--scenario``, ``--rate``, ``--trace-hz``). On exit everything
+    is shut down and the sim-server's final JSON (true state, trace) is in ``final``.
     """
 
     def __init__(self, cfg: Any, config_path: str | os.PathLike[str] = HIL_CONFIG,
-                 sim_args: tuple[str, ...] = ()):
+                 sim_args: tuple[str, ...] = (), sim: bool = True):
+        self.start_with_sim = sim
         self.base_cfg = cfg
         self.config_path = str(config_path)
         self.sim_args = tuple(sim_args)
@@ -84,15 +89,20 @@ class HilRig:
             self.cfg = with_ports(self.base_cfg, "udpin:127.0.0.1:0", self.can_port)
             self.backend = HardwareBackend.from_config(self.cfg)
             self.backend.configure()
-            port = self.backend.mavlink.local_port
-            self.sim = spawn("sim-server", "-c", self.config_path, "--mavlink",
-                                   f"udpout:127.0.0.1:{port}", "--can-port",
-                                   str(self.can_port), *self.sim_args)
-            self.boot = float(read_event(self.sim, "ready", 60.0)["boot_monotonic"])
+            if self.start_with_sim:
+                self.start_sim()
         except BaseException:
             self.__exit__()
             raise
         return self
+
+    def start_sim(self) -> None:
+        """Start the sim-server against the hub and the backend; returns when it is ready."""
+        port = self.backend.mavlink.local_port
+        self.sim = spawn("sim-server", "-c", self.config_path, "--mavlink",
+                         f"udpout:127.0.0.1:{port}", "--can-port", str(self.can_port),
+                         *self.sim_args)
+        self.boot = float(read_event(self.sim, "ready", SIM_READY_S)["boot_monotonic"])
 
     def hub_stats(self) -> dict:
         """The hub's statistics now (SIGUSR1)."""
@@ -124,16 +134,21 @@ def wait_for_state(backend: Backend, timeout: float) -> bool:
 
 
 class LatencyProbe(Backend):
-    """``backend`` (a :class:`~drivers.backend.HardwareBackend`) as it is, with the latency of
-    each new MAVLink attitude timed at the first write after it arrived: ``latencies`` (s,
-    ``boot`` = the sim-server's ``boot_monotonic``). The lifecycle is the wrapped backend's."""
+    """``backend`` (a :class:`~drivers.backend.HardwareBackend`) as it is, noting for each new
+    MAVLink attitude the moment the first write after its arrival returned: ``arrivals``
+    (monotonic s, the attitude's autopilot time s); :meth:`latencies` against the sim-server's
+    ``boot_monotonic``. The lifecycle is the wrapped backend's."""
 
-    def __init__(self, backend: Any, boot: float):
+    def __init__(self, backend: Any):
         super().__init__()
-        self.inner, self.boot = backend, boot
+        self.inner = backend
         self.state = backend.state
-        self.latencies: list[float] = []
+        self.arrivals: list[tuple[float, float]] = []
         self._seen = backend.mavlink.attitude_time
+
+    def latencies(self, boot: float) -> list[float]:
+        """Message to command latencies (s)."""
+        return [t - (boot + stamp) for t, stamp in self.arrivals]
 
     def read(self, t: float, dt: float) -> Measurements:
         return self.inner.read(t, dt)
@@ -143,7 +158,7 @@ class LatencyProbe(Backend):
         newest = self.inner.mavlink.attitude_time
         if newest != self._seen:
             self._seen = newest
-            self.latencies.append(time.monotonic() - (self.boot + newest))
+            self.arrivals.append((time.monotonic(), newest))
         return ok
 
     def stats(self) -> dict[str, Any]:
@@ -175,14 +190,20 @@ class DaemonRun:
     t_stop: float
 
 
-def daemon_run(cfg: Any, backend: Backend, scenario: str,
-               duration: float | None = None) -> DaemonRun:
-    """The daemon of ``cfg`` on the active ``backend`` running ``scenario`` (the daemon's own
-    loop: real-time executive, modes, watchdogs; telemetry off, no signal handlers) until the
-    scenario is done, or for ``duration`` s when given. Not real-time (the daemon's control
-    thread is); returns when the daemon has stopped."""
+def daemon_run(cfg: Any, backend: Backend, scenario: str, duration: float | None = None,
+               plant: Callable[[], None] | None = None) -> DaemonRun:
+    """The daemon of ``cfg`` on ``backend`` running ``scenario`` (the daemon's own loop:
+    real-time executive, modes, watchdogs; telemetry off, no signal handlers) until the
+    scenario is done, or for ``duration`` s when given. ``plant()``, when given, starts the
+    plant once the daemon is waiting for its inputs (the daemon first, as on a vehicle, where it
+    catches the arm as the nodes come up; within ``SIM_READY_S``). Not real-time (the daemon's
+    control thread is); returns when the daemon has stopped."""
     from ..daemon import Daemon, RunOptions
 
+    if plant is not None:  # the plant's start-up counts against the inputs watchdog
+        watchdog = dataclasses.replace(cfg.loop.watchdog, inputs_timeout_s=max(
+            cfg.loop.watchdog.inputs_timeout_s, SIM_READY_S))
+        cfg = dataclasses.replace(cfg, loop=dataclasses.replace(cfg.loop, watchdog=watchdog))
     daemon = Daemon(cfg, RunOptions(duration=duration, scenario=scenario, telemetry=False,
                                     signals=False), backend=backend)
     plan, started = daemon.tick.plan, []
@@ -194,9 +215,30 @@ def daemon_run(cfg: Any, backend: Backend, scenario: str,
         return path
 
     daemon.tick.plan = recorded
-    summary = daemon.run()
+    out: dict[str, Any] = {}
+
+    def body() -> None:
+        try:
+            out["summary"] = daemon.run()
+        except BaseException as e:  # noqa: BLE001 - raised on the caller's thread below
+            out["error"] = e
+
+    thread = threading.Thread(target=body, name="bench-daemon")
+    thread.start()
+    try:
+        if plant is not None:
+            while thread.is_alive() and daemon.tick.ticks == 0:
+                time.sleep(0.01)
+            plant()
+    except BaseException:
+        daemon.tick.request_stop("bench: the plant did not start")
+        raise
+    finally:
+        thread.join()
+    if "error" in out:
+        raise ProcessError(f"HIL: the daemon failed: {out['error']!r}") from out["error"]
     t0, path = started[-1] if started else (math.nan, None)
-    return DaemonRun(summary, path, t0, daemon.tick.modes.since)
+    return DaemonRun(out["summary"], path, t0, daemon.tick.modes.since)
 
 
 def true_errors(final: dict, path: Any, since: float, until: float) -> np.ndarray:
@@ -241,13 +283,15 @@ def run(cfg: Any, duration: float | None = None, scenario: str = "reach",
     sc = load_scenario(scenario, cfg)
     seconds = sc.duration if duration is None else duration
     with HilRig(cfg, config_path, sim_args=("--scenario", scenario, "--rate", "ATTITUDE=50",
-                               "--trace-hz", "50")) as rig:
-        rig.backend.activate()
-        if not wait_for_state(rig.backend, 10.0):
-            raise ProcessError("HIL: no vehicle or joint state from the sim-server")
-        probe = LatencyProbe(rig.backend, rig.boot)
-        before = rig.hub_stats()
-        result = daemon_run(rig.cfg, probe, scenario, duration)
+                               "--trace-hz", "50"), sim=False) as rig:
+        probe = LatencyProbe(rig.backend)
+        before: dict[str, Any] = {}
+
+        def plant() -> None:  # the counts start with the nodes answering
+            rig.start_sim()
+            before.update(rig.hub_stats(), unanswered=probe.stats()["can"]["unanswered"])
+
+        result = daemon_run(rig.cfg, probe, scenario, duration, plant=plant)
         after = rig.hub_stats()
         stats = probe.stats()
         rig_cfg = rig.cfg
@@ -258,7 +302,7 @@ def run(cfg: Any, duration: float | None = None, scenario: str = "reach",
     data_bytes = after["payload_bytes"] - before["payload_bytes"]
     bitrate = rig_cfg.backend.can.buses[0].bitrate
     computed = bus_loads(rig_cfg.backend.can, rig_cfg.loop.fast_rate_hz)[0]
-    lat_ms = [1e3 * x for x in probe.latencies]
+    lat_ms = [1e3 * x for x in probe.latencies(rig.boot)]
     true = true_summary(rig.final, result, seconds)
     return {
         "scenario": scenario, "duration_s": seconds,
@@ -280,7 +324,7 @@ def run(cfg: Any, duration: float | None = None, scenario: str = "reach",
         "wake_p99_us": summary["wake_p99_us"], "compute_p50_us": summary["compute_p50_us"],
         "compute_p99_us": summary["compute_p99_us"],
         "faults": summary["faults"], "stop_reason": summary["stop_reason"],
-        "can_unanswered": stats["can"]["unanswered"],
+        "can_unanswered": stats["can"]["unanswered"] - before["unanswered"],
     }
 
 
