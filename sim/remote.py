@@ -127,4 +127,7 @@ class Remote:
 
 
 if __name__ == "__main__":
+    from sim.priority import as_hardware
+
+    as_hardware()  # a bus: hardware, before any thread starts
     _serve(Connection(int(sys.argv[1])))

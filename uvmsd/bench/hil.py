@@ -45,6 +45,7 @@ HELP = ("the daemon over the HIL loopback: MAVLink-to-CAN latency (p50/p99), CAN
 
 HIL_CONFIG = Path(__file__).resolve().parents[2] / "config" / "odin-hil.yaml"
 SIM_READY_S = 60.0  # s for the sim-server to start (imports, model; a loaded machine)
+HOMING_S = 30.0  # s a scenario's start may take beyond its duration (homing, retried)
 
 
 def with_ports(cfg: Any, mavlink_url: str, can_port: int) -> Any:
@@ -194,7 +195,8 @@ def daemon_run(cfg: Any, backend: Backend, scenario: str, duration: float | None
                plant: Callable[[], None] | None = None) -> DaemonRun:
     """The daemon of ``cfg`` on ``backend`` running ``scenario`` (the daemon's own loop:
     real-time executive, modes, watchdogs; telemetry off, no signal handlers) until the
-    scenario is done, or for ``duration`` s when given. ``plant()``, when given, starts the
+    scenario is done (at the latest ``SIM_READY_S + duration + HOMING_S`` s after its first
+    tick), or for ``duration`` s when given. ``plant()``, when given, starts the
     plant once the daemon is waiting for its inputs (the daemon first, as on a vehicle, where it
     catches the arm as the nodes come up; within ``SIM_READY_S``). Not real-time (the daemon's
     control thread is); returns when the daemon has stopped."""
@@ -206,6 +208,8 @@ def daemon_run(cfg: Any, backend: Backend, scenario: str, duration: float | None
         cfg = dataclasses.replace(cfg, loop=dataclasses.replace(cfg.loop, watchdog=watchdog))
     daemon = Daemon(cfg, RunOptions(duration=duration, scenario=scenario, telemetry=False,
                                     signals=False), backend=backend)
+    if duration is None:  # a plan that never ends (an aborted move) is a failed run, not a hang
+        daemon.tick.stop_after = SIM_READY_S + daemon.scenario.duration + HOMING_S
     plan, started = daemon.tick.plan, []
     assert plan is not None
 

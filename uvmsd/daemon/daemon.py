@@ -191,6 +191,8 @@ class Daemon:
         ``options.signals``)."""
         cfg, opts, tick = self.cfg, self.options, self.tick
         loop = cfg.loop
+        nice = rt.get_nice()
+        self.reports = [rt.raise_priority()]  # before the link's process and the drivers' threads
         self.link, self.link_note = open_link(cfg, self.model.n, opts.record_dir, opts.telemetry)
         old_handlers = {}
         if opts.signals:
@@ -205,7 +207,6 @@ class Daemon:
                                             self.link, window)
             if loop.realtime.switch_interval_us > 0:
                 sys.setswitchinterval(loop.realtime.switch_interval_us * 1e-6)
-            self.reports = []
             if loop.realtime.lock_memory:
                 self.reports.append(rt.lock_memory())
                 memory_locked = self.reports[-1].ok
@@ -229,6 +230,7 @@ class Daemon:
             if memory_locked:
                 rt.unlock_memory()
             sys.setswitchinterval(old_switch)
+            rt.set_nice(nice)
             for s, h in old_handlers.items():
                 signal.signal(s, h)
             self.notifier.close()

@@ -5,6 +5,10 @@
 - :func:`thread_setup` (call it ON the control thread): SCHED_FIFO for this thread only
   (``sched_setscheduler(0)`` acts on the calling thread; threads started later by it would
   inherit it, so it starts none), CPU affinity, timer slack.
+- :func:`raise_priority` (call it on the main thread before any other starts): nice
+  ``DAEMON_NICE`` for the calling thread and every thread and process it starts later (the
+  drivers' receive threads, the telemetry publisher): a joint state that waits for a CPU behind
+  other work on a loaded computer reaches the control thread stale.
 - :func:`freeze_gc` (process, after start-up): ``gc.freeze()`` moves every object built so far
   out of the collector's reach and ``gc.disable()`` stops the cyclic collector, whose pauses are
   milliseconds; the tick creates no reference cycles, so reference counting frees everything.
@@ -24,6 +28,7 @@ import sys
 from dataclasses import dataclass
 
 MCL_CURRENT, MCL_FUTURE = 1, 2
+DAEMON_NICE = -10  # CFS weight 9,548 against 1,024 for a process at the default nice 0
 PR_SET_TIMERSLACK = 29
 
 
@@ -88,6 +93,29 @@ def thread_setup(priority: int, cpus: tuple[int, ...], timer_slack_ns: int) -> l
         except (OSError, AttributeError) as e:
             out.append(StepReport("timer_slack", False, getattr(e, "strerror", None) or str(e)))
     return out
+
+
+def raise_priority(nice: int = DAEMON_NICE) -> StepReport:
+    """Nice ``nice`` for the calling thread and the threads and processes it starts later,
+    where it is lower than now (not real-time; once, before they start). :func:`set_nice`
+    undoes it for in-process runs."""
+    try:
+        before = os.getpriority(os.PRIO_PROCESS, 0)
+        os.setpriority(os.PRIO_PROCESS, 0, min(nice, before))
+    except OSError as e:
+        return StepReport("nice", False, f"{e.strerror or e} (raise LimitNICE)")
+    return StepReport("nice", True, f"nice {min(nice, before)} (was {before})")
+
+
+def get_nice() -> int:
+    """The calling thread's nice value."""
+    return os.getpriority(os.PRIO_PROCESS, 0)
+
+
+def set_nice(nice: int) -> None:
+    """Back to nice ``nice`` for the calling thread (in-process runs that return to a caller)."""
+    with contextlib.suppress(OSError):
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
 
 
 def normal_policy() -> None:
