@@ -18,6 +18,7 @@ def test_soak_config_lays_ports_and_telemetry_over_the_hil_config(tmp_path) -> N
     assert cfg.telemetry.zenoh.listen == ("tcp/127.0.0.1:40003",)
     assert not cfg.telemetry.zenoh.multicast_scouting and not cfg.telemetry.commands.enabled
     assert cfg.loop.watchdog.joint_timeout_ticks == 7
+    assert cfg.loop.watchdog.inputs_timeout_s == soak.SIM_READY_S  # the sim-server starts after
     assert cfg.backend.kind == base.backend.kind == "hardware"
     assert len(cfg.manipulator.links) == len(base.manipulator.links)
 

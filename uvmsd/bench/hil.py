@@ -24,6 +24,7 @@ import json
 import math
 import os
 import signal
+import socket
 import subprocess
 import threading
 import time
@@ -37,7 +38,7 @@ from ..backend import Backend, Command, Measurements
 from ..control.types import ToolReference
 from ..errors import ProcessError
 from ..scenario import load_scenario
-from .procs import read_event, spawn, stop
+from .procs import free_port, read_event, spawn, stop
 
 NAME = "hil"
 HELP = ("the daemon over the HIL loopback: MAVLink-to-CAN latency (p50/p99), CAN bus load "
@@ -63,8 +64,9 @@ class HilRig:
     """canhub + sim-server subprocesses and a configured HardwareBackend (context manager).
 
     On entry: the hub on a free port, the backend configured (MAVLink ``udpin`` on a free
-    loopback port), the sim-server started against both and ready (later, by
-    :meth:`start_sim`, with ``sim=False``: the daemon first, as on a vehicle). ``sim_args``:
+    loopback port), the sim-server started against both and ready. With ``sim=False`` the
+    backend is left for the daemon to configure and the sim-server for :meth:`start_sim` (the
+    daemon first, as on a vehicle). ``sim_args``:
     extra sim-server arguments (``--scenario``, ``--rate``, ``--trace-hz``). On exit everything
     is shut down and the sim-server's final JSON (true state, trace) is in ``final``.
     """
@@ -87,10 +89,14 @@ class HilRig:
         try:
             self.hub = spawn("canhub", "--port", "0")
             self.can_port = int(read_event(self.hub, "ready", 30.0)["port"])
-            self.cfg = with_ports(self.base_cfg, "udpin:127.0.0.1:0", self.can_port)
+            # with the sim-server later, the daemon configures the backend (its receive
+            # threads start at the daemon's priority) on a port chosen here
+            self.mavlink_port = 0 if self.start_with_sim else free_port(socket.SOCK_DGRAM)
+            self.cfg = with_ports(self.base_cfg, f"udpin:127.0.0.1:{self.mavlink_port}",
+                                  self.can_port)
             self.backend = HardwareBackend.from_config(self.cfg)
-            self.backend.configure()
             if self.start_with_sim:
+                self.backend.configure()
                 self.start_sim()
         except BaseException:
             self.__exit__()
@@ -99,7 +105,7 @@ class HilRig:
 
     def start_sim(self) -> None:
         """Start the sim-server against the hub and the backend; returns when it is ready."""
-        port = self.backend.mavlink.local_port
+        port = self.mavlink_port or self.backend.mavlink.local_port
         self.sim = spawn("sim-server", "-c", self.config_path, "--mavlink",
                          f"udpout:127.0.0.1:{port}", "--can-port", str(self.can_port),
                          *self.sim_args)

@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ProcessError
-from .hil import HIL_CONFIG
+from .hil import HIL_CONFIG, SIM_READY_S
 from .procs import daemon_summary, free_port, read_event, spawn, spawn_daemon, stop
 
 NAME = "soak"
@@ -57,8 +57,8 @@ def soak_config_text(base: str | os.PathLike[str], cfg: Any, mavlink_port: int, 
     """An overlay (``extends:`` the config file ``base``, whose parsed config is ``cfg``): the
     daemon's MAVLink ``udpin`` port, every socketcand bus on ``can_port`` (the whole bus list:
     an overlay replaces lists), zenoh on ``zenoh_port`` only with multicast scouting off (and
-    shore commands on when ``commands``), and ``joint_timeout_ticks`` when given. JSON, which
-    YAML reads."""
+    shore commands on when ``commands``), the inputs watchdog at ``SIM_READY_S`` and
+    ``joint_timeout_ticks`` when given. JSON, which YAML reads."""
     buses = [{"name": b.name, "interface": b.interface, "channel": b.channel, "host": b.host,
               "port": can_port if b.interface == "socketcand" else b.port, "bitrate": b.bitrate}
              for b in cfg.backend.can.buses]
@@ -72,8 +72,12 @@ def soak_config_text(base: str | os.PathLike[str], cfg: Any, mavlink_port: int, 
                     "can": {"buses": buses}},
         "telemetry": telemetry,
     }
+    # the sim-server starts after the daemon: its start-up (imports, the model; tens of
+    # seconds on a loaded machine) counts against the inputs watchdog
+    watchdog: dict[str, Any] = {"inputs_timeout_s": SIM_READY_S}
     if joint_timeout_ticks is not None:
-        overlay["loop"] = {"watchdog": {"joint_timeout_ticks": joint_timeout_ticks}}
+        watchdog["joint_timeout_ticks"] = joint_timeout_ticks
+    overlay["loop"] = {"watchdog": watchdog}
     return json.dumps(overlay, indent=1) + "\n"
 
 
