@@ -18,6 +18,7 @@ def test_soak_config_lays_ports_and_telemetry_over_the_hil_config(tmp_path) -> N
     assert cfg.telemetry.zenoh.listen == ("tcp/127.0.0.1:40003",)
     assert not cfg.telemetry.zenoh.multicast_scouting and not cfg.telemetry.commands.enabled
     assert cfg.loop.watchdog.joint_timeout_ticks == 7
+    assert cfg.loop.watchdog.inputs_timeout_s == soak.SIM_READY_S  # the sim-server starts after
     assert cfg.backend.kind == base.backend.kind == "hardware"
     assert len(cfg.manipulator.links) == len(base.manipulator.links)
 
@@ -36,7 +37,8 @@ def test_short_soak_runs_clean_and_records_gap_free() -> None:
     r = soak.run(minutes=0.25)
     assert r["daemon_exit_code"] == 0, r
     assert r["faults"] == 0 and r["controller_faults"] == 0 and r["goals"]["no_fault"], r
-    assert r["ticks"] > 0.5 * 15 * 500, r
+    # the loop ran the whole 15 s: every deadline ticked or, on a loaded machine, skipped
+    assert r["ticks"] + r["skipped"] >= 0.95 * 15 * 500, r
     assert r["mcap_files"] >= 1 and r["mcap_gap_free"], r
     assert r["mcap_state_messages"] > 1000, r
     assert r["rss_samples"] > 5, r
