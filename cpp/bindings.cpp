@@ -68,6 +68,8 @@ uvms::Model *make_model(double gravity, const In &placements, const In &rigid_in
 
 }  // namespace
 
+void bind_control(nb::module_ &m);  // control_bindings.cpp
+
 NB_MODULE(_core, m) {
   m.doc() = "The compiled core of uvmsd: the UVMS model (Eqs. 25, 36-47, 53) and the plant's "
             "integrator on Pinocchio.";
@@ -160,4 +162,6 @@ NB_MODULE(_core, m) {
            "external wrench tau_ext (6 each) held; False on non-finite or missized input (state "
            "kept) or non-finite dynamics.")
       .def("reset", &uvms::Plant::reset, "Forget the accelerations after the state was set.");
+
+  bind_control(m);
 }

@@ -12,13 +12,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from uvmsd.config import load_config, parse_config
-from uvmsd.control import (
-    StateEstimate,
-    ToolReference,
-    make_controller,
-)
-from uvmsd.control.laws import (
+from tests.reference_laws import (
     controllability,
     generalized_jacobian,
     h1_to_cancel,
@@ -28,6 +22,12 @@ from uvmsd.control.laws import (
     tool_acceleration_ref,
     vehicle_damping_reference,
     vehicle_wrench,
+)
+from uvmsd.config import load_config, parse_config
+from uvmsd.control import (
+    StateEstimate,
+    ToolReference,
+    make_controller,
 )
 from uvmsd.control.linalg import orientation_error, so3_log, sr_pinv, wrap_angle
 from uvmsd.control.settings import ControlSettings as Settings

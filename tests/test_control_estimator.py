@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.reference_laws import nu_dot_eq51
 from uvmsd.backend import VehicleMeasurement
 from uvmsd.config import load_config
 from uvmsd.control import ControlSettings, VehicleEstimator
-from uvmsd.control.laws import nu_dot_eq51
 from uvmsd.model import ModelData, build_model, configuration, evaluate
 from uvmsd.model.kinematics import J_v
 

@@ -9,10 +9,10 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from tests.reference_laws import nu_dot_eq51, vehicle_wrench
 from uvmsd.cli import DEFAULT_CONFIG
 from uvmsd.config import load_config
 from uvmsd.control import StateEstimate, ToolReference, make_controller
-from uvmsd.control.laws import nu_dot_eq51, vehicle_wrench
 from uvmsd.control.linalg import so3_exp, so3_log
 from uvmsd.control.settings import ControlSettings
 from uvmsd.model import ModelData, build_model, configuration, evaluate, forward_dynamics

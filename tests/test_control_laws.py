@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from tests.plants import random_plant
+from tests.reference_laws import nu_dot_eq51, vehicle_damping_reference, vehicle_drag
 from uvmsd.cli import DEFAULT_CONFIG
 from uvmsd.config import load_config
 from uvmsd.control import StateEstimate, ToolReference, make_controller
-from uvmsd.control.laws import nu_dot_eq51, vehicle_damping_reference, vehicle_drag
 from uvmsd.control.linalg import sr_pinv
 from uvmsd.control.settings import ControlSettings
 from uvmsd.model import ModelData, build_model, configuration, evaluate
@@ -209,7 +209,7 @@ def test_slow_overflow_is_a_non_finite_result_not_a_warning():
 
 
 def test_controllability_needs_full_rank_and_the_margin():
-    from uvmsd.control.laws import controllability, slow_authority
+    from tests.reference_laws import controllability, slow_authority
 
     model, est, data = _odin()
     A = slow_authority(data, (0, 1, 2), 1.0)

@@ -11,10 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.test_control import _evaluate
-from uvmsd.config import load_config
-from uvmsd.control import StateEstimate, ToolReference, make_controller
-from uvmsd.control.laws import (
+from tests.reference_laws import (
     AuthorityGate,
     generalized_jacobian,
     h1_to_cancel,
@@ -22,6 +19,9 @@ from uvmsd.control.laws import (
     vehicle_damping_reference,
     vehicle_error,
 )
+from tests.test_control import _evaluate
+from uvmsd.config import load_config
+from uvmsd.control import StateEstimate, ToolReference, make_controller
 from uvmsd.control.settings import ControlSettings as Settings
 from uvmsd.model import ModelData, build_model, forward_dynamics
 from uvmsd.model.kinematics import J_v, J_v_dot, J_v_inv

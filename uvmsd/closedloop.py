@@ -24,8 +24,8 @@ from sim.disturbance import RandomSpec, WaveSpec
 
 from .backend import Command
 from .control.linalg import so3_log
+from .control.step import ControlStep
 from .control.types import ToolReference
-from .daemon.step import ControlStep
 from .model import ModelData, build_model, configuration, evaluate
 from .scenario import Scenario, trajectory
 

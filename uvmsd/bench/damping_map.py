@@ -30,8 +30,8 @@ import numpy as np
 
 from ..backend import Command
 from ..closedloop import run as run_scenario
-from ..control.laws import controllability, slow_authority
 from ..model import ModelData, build_model, configuration, evaluate
+from ..model.terms import coupling_margin
 from ..scenario import load_scenario
 
 NAME = "damping-map"
@@ -105,8 +105,7 @@ def authority(plant: Any, scenario: Any) -> float:
     data = ModelData(model)
     q = np.array(scenario.initial.q, float)
     evaluate(model, data, configuration(np.zeros(6), q), np.zeros(model.nv))
-    A = slow_authority(data, (0, 1, 2), float(np.linalg.norm(data.p_e)))
-    return controllability(A, 0.0)[0].sigma_min
+    return coupling_margin(data.M11_inv_M12, (0, 1, 2)).sigma_min  # linear rows: unscaled
 
 
 def _cases(k_mass: float, odin: bool) -> list[tuple[str, str, dict, Any]]:

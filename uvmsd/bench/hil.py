@@ -30,8 +30,8 @@ import numpy as np
 
 from ..backend import Backend, Command
 from ..closedloop import scenario_settings
+from ..control.step import ControlStep
 from ..control.types import ToolReference
-from ..daemon.step import ControlStep
 from ..errors import ProcessError
 from ..model import build_model
 from ..scenario import Scenario, load_scenario, trajectory

@@ -1,6 +1,6 @@
 """`uvmsd bench tick`: the cost of one control tick and of one plant step, in a closed loop.
 
-One tick is :class:`~uvmsd.daemon.step.ControlStep` (estimate the vehicle -> evaluate the model
+One tick is :class:`~uvmsd.control.step.ControlStep` (estimate the vehicle -> evaluate the model
 once -> the slow task every k-th tick -> the fast task), the tick the daemon and `uvmsd sim`
 run, on the config's controller settings with ``two_time_scale`` and the 6-D pose task. It
 runs lock-step against the simulated ODIN on a scenario (default ``wave``: the vehicle shaken,
@@ -20,8 +20,8 @@ import numpy as np
 
 from ..backend import Command
 from ..closedloop import scenario_plant, scenario_settings, sim_options
+from ..control.step import ControlStep
 from ..control.types import ToolReference
-from ..daemon.step import ControlStep
 from ..model import ModelData, build_model, configuration, evaluate
 from ..scenario import load_scenario, trajectory
 from .timing import stats

@@ -9,8 +9,9 @@
 - ``fixed_base``: operational-space computed torque of the arm alone, vehicle ignored.
 
 All share the interface of :class:`~uvmsd.control.base.Controller` (``reset``,
-``update_slow``, ``update_fast``). :class:`VehicleEstimator` holds or predicts the vehicle
-state between vehicle messages.
+``update_slow``, ``update_fast``); the two-time-scale laws are compiled whole, ``fixed_base``
+orchestrates the compiled pieces in Python. :class:`VehicleEstimator` holds or predicts the
+vehicle state between vehicle messages; :class:`~uvmsd.control.step.ControlStep` is one tick.
 """
 
 from __future__ import annotations
@@ -27,7 +28,10 @@ from .types import ControlOutput, StateEstimate, ToolReference
 CONTROLLERS = ("two_time_scale", "no_damping", "fixed_base")
 
 
-def make_controller(name: str, model: UvmsModel, settings: ControlSettings) -> Controller:
+AnyController = Controller | TwoTimeScaleController
+
+
+def make_controller(name: str, model: UvmsModel, settings: ControlSettings) -> AnyController:
     """The controller called ``name`` (one of :data:`CONTROLLERS`) for ``model``.
 
     Raises ``ValueError`` for an unknown name or settings that do not fit the model (not
@@ -44,6 +48,7 @@ def make_controller(name: str, model: UvmsModel, settings: ControlSettings) -> C
 
 __all__ = [
     "CONTROLLERS",
+    "AnyController",
     "DOF_NAMES",
     "ControlOutput",
     "ControlSettings",

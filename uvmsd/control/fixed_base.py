@@ -43,7 +43,8 @@ class FixedBaseController(Controller):
         self._h2_motion = np.zeros(model.n)
         self._jdot_qdot = np.zeros(6)
         self._J_B = np.zeros((6, model.n))
-        self._inverse = TaskInverse(settings.singular_threshold, settings.damping)
+        self._inverse = TaskInverse(self.task_rows, model.n, settings.singular_threshold,
+                                    settings.damping)
 
     def _reset(self, estimate: StateEstimate, reference: ToolReference) -> None:
         eta = estimate.eta

@@ -1,14 +1,14 @@
 """Joint-space hold and joint moves: PD on the joints through the partially linearized arm.
 
 ``u = qddot_d + K_q (q_d - q) + D_q (qdot_d - qdot)`` (rad/s^2), shaped by the soft joint
-position and velocity limits (:func:`~uvmsd.control.laws.joint_acceleration_bounds`), then the
-torque of Eqs. 52-53 with the vehicle passive (``tau_v = 0``):
+position and velocity limits, then the torque of Eqs. 52-53 with the vehicle passive
+(``tau_v = 0``), clamped (the compiled ``Finish`` of ``cpp/laws.cpp`` does both):
 ``tau_m = M* u + h* + friction``, ``M* = M22 - M21 M11^-1 M12``, ``h* = h2 - M21 M11^-1 h1``.
 ``h*`` holds the links' gravity and buoyancy (``g`` of Eq. 25) and the vehicle's motion fed
 forward (the arm's reaction through ``M11^-1``), so the PD only has to correct what the model
 misses. Used where a tool hold is unsafe (near a joint limit or a singularity, after a fault
-reset or an aborted move) and to move the arm to a posture. Real-time: numpy temporaries only,
-never raises; a non-finite torque gives zero torque with ``fault`` set.
+reset or an aborted move) and to move the arm to a posture. Real-time: never raises; a
+non-finite torque gives zero torque with ``fault`` set.
 """
 
 from __future__ import annotations
@@ -17,9 +17,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from uvmsd.model import ModelData, UvmsModel
+from uvmsd.model import ModelData, UvmsModel, _core
 
-from .laws import joint_acceleration_bounds
+from .laws import limits
 from .settings import ControlSettings
 from .types import StateEstimate
 
@@ -45,33 +45,26 @@ class JointHoldLaw:
         self.model, self.settings = model, settings
         self.K_q, self.D_q = float(stiffness), float(damping)
         self.saturation_count = 0
+        self._limits = limits(model, settings)
+        self._finisher = _core.Finish(model.n)
 
     def update(self, est: StateEstimate, data: ModelData, q_d: np.ndarray, qdot_d: np.ndarray,
                qddot_d: np.ndarray) -> JointOutput:
         """Torques tracking ``(q_d, qdot_d, qddot_d)`` (rad, rad/s, rad/s^2) at the estimate
         ``est`` with ``data`` evaluated there (real-time)."""
-        m, s = self.model, self.settings
+        m = self.model
         q, qdot = est.q, est.qdot
         u = qddot_d + self.K_q * (q_d - q) + self.D_q * (qdot_d - qdot)
         # a joint found beyond its limit (the sim has no stops; a limp arm spins) is taken
         # as at the limit: it may not go further out, and the reference brings it back
         # (the soft limits would otherwise demand the full joint speed back at once)
         q_in = np.minimum(np.maximum(q, m.q_min), m.q_max)
-        lo, hi = joint_acceleration_bounds(q_in, qdot, m.q_min, m.q_max, m.qdot_max,
-                                           s.joint_position_margin, s.joint_limit_time)
-        u = np.minimum(np.maximum(u, lo), hi)
-        v = qdot + s.friction_lookahead * u
-        friction = s.friction_viscous * v + s.friction_coulomb * np.tanh(v / s.friction_velocity)
-        b = data.h_star + friction
-        tau = data.M_star @ u + b
-        if not np.isfinite(tau).all():
+        f = self._finisher
+        if not f(self._limits, u, q_in, qdot, data.M_star, data.h_star):
             return JointOutput(np.zeros(m.n), np.zeros(m.n), fault=True)
-        tau_c = np.minimum(np.maximum(tau, -m.tau_max), m.tau_max)
-        saturated = bool((tau_c != tau).any())
-        if saturated:
+        if f.torque_saturated:
             self.saturation_count += 1
-            u = np.linalg.solve(data.M_star, tau_c - b)
-        return JointOutput(tau_c, u, saturated)
+        return JointOutput(f.tau_m.copy(), f.u.copy(), f.torque_saturated)
 
 
 def arm_clear(model: UvmsModel, data: ModelData, q: np.ndarray, margin: float,

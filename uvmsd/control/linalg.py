@@ -1,61 +1,73 @@
-"""Singularity-robust inverses (Eqs. 58, 61) and SO(3) errors for the tool task (Eq. 62)."""
+"""Singularity-robust inverses (Eqs. 10, 58, 61), SO(3) errors for the tool task (Eq. 62) and
+the finite check of the real-time path.
+
+The damped inverse and the SO(3) log are the compiled core's (``cpp/laws.cpp``); what is here
+are their Python faces for the callers that are not per-tick (or per-tick in a Python
+controller: ``fixed_base``).
+"""
 
 from __future__ import annotations
 
 import math
 
-import eigenpy
 import numpy as np
 
+from uvmsd.model import _core
+
 _TWO_PI = 2.0 * math.pi
+_add = np.add.reduce
 
 
-def sr_pinv(A: np.ndarray, threshold: float, damping: float) -> tuple[np.ndarray, float]:
-    """Singularity-robust (damped least-squares) inverse of ``A`` and its smallest singular value.
-
-    ``A# = V diag(s / (s^2 + lambda^2)) U^T`` with the damping growing as the smallest singular
-    value ``s_min`` falls below ``threshold``: ``lambda^2 = damping^2 (1 - (s_min/threshold)^2)``,
-    else ``lambda = 0`` (then ``A#`` is the Moore-Penrose inverse, Eq. 58). Zero singular values
-    with no damping are dropped. Real-time: one SVD, no exceptions for finite ``A``.
-    """
-    U, s, Vt = np.linalg.svd(A, full_matrices=False)
-    s_min = float(s[-1])
-    lam2 = 0.0
-    if s_min < threshold:
-        ratio = s_min / threshold
-        lam2 = damping * damping * (1.0 - ratio * ratio)
-    denom = s * s + lam2
-    gain = np.divide(s, denom, out=np.zeros_like(s), where=denom > 1e-300)
-    return (Vt.T * gain) @ U.T, s_min
+def finite(*arrays: np.ndarray) -> bool:
+    """True when every entry is finite (real-time: one reduction per array, ~0.7 us; a sum that
+    overflows, |x| ~ 1e308, also counts as non-finite)."""
+    return all(math.isfinite(_add(a, None)) for a in arrays)
 
 
 class TaskInverse:
-    """The damped inverse of :func:`sr_pinv` split across the two time scales: the damping
-    ``lambda^2`` (one singular-value decomposition) is chosen at the slow rate by
-    :meth:`update`, and the fast tick applies it with one Cholesky solve,
-    ``A# = A^T (A A^T + lambda^2 I)^-1`` (:meth:`apply`). The singular values of the task
-    Jacobian change with the arm's posture, slowly against 50 Hz."""
+    """The damped inverse ``A# = A^T (A A^T + lambda^2 I)^-1`` (Eq. 58 made singularity-robust)
+    split across the two time scales: :meth:`update` chooses ``lambda^2 = damping^2 (1 -
+    (s_min/threshold)^2)`` from the smallest singular value (one SVD, slow rate; a floor keeps
+    the factor positive definite), :meth:`apply` applies it with one Cholesky solve (fast
+    rate). For a ``rows x cols`` matrix; the compiled ``DampedInverse``."""
 
-    def __init__(self, threshold: float, damping: float, floor: float = 1e-12):
-        self.threshold = threshold
-        self.damping = damping
-        self.floor = floor  # keeps A A^T + lambda^2 I positive definite at a singularity
-        self.lam2 = damping * damping
-        self.s_min = 0.0
+    def __init__(self, rows: int, cols: int, threshold: float, damping: float,
+                 floor: float = 1e-12):
+        self.core = _core.DampedInverse(rows, cols, threshold, damping, floor)
+        self._out = np.zeros((cols, rows))
+
+    @property
+    def s_min(self) -> float:
+        """The smallest singular value of the last :meth:`update` (0 before)."""
+        return self.core.s_min
+
+    @property
+    def lam2(self) -> float:
+        """The damping ``lambda^2`` in use."""
+        return self.core.lam2
 
     def update(self, A: np.ndarray) -> float:
         """Choose ``lambda^2`` from the smallest singular value of ``A`` (returned)."""
-        s = np.linalg.svd(A, compute_uv=False)
-        self.s_min = float(s[-1])
-        ratio = min(self.s_min / self.threshold, 1.0)
-        self.lam2 = max(self.damping * self.damping * (1.0 - ratio * ratio), self.floor)
-        return self.s_min
+        return self.core.update(A)
 
     def apply(self, A: np.ndarray) -> np.ndarray:
-        """``A^T (A A^T + lambda^2 I)^-1`` with the last :meth:`update`'s damping (real-time)."""
-        G = A @ A.T
-        G.flat[:: G.shape[0] + 1] += self.lam2
-        return eigenpy.LLT(G).solve(A).T
+        """``A#`` with the last :meth:`update`'s damping (real-time; a reused array)."""
+        self.core.apply(A, self._out)
+        return self._out
+
+
+def sr_pinv(A: np.ndarray, threshold: float, damping: float) -> tuple[np.ndarray, float]:
+    """Singularity-robust (damped least-squares) inverse of ``A`` and its smallest singular
+    value ``s_min``: ``A# = V diag(s / (s^2 + lambda^2)) U^T`` with ``lambda^2 = damping^2 (1 -
+    (s_min/threshold)^2)`` below the threshold, else 0 (the Moore-Penrose inverse, Eq. 58;
+    zero singular values dropped). The compiled damped inverse in its SVD form (a new array;
+    ``u_slow``'s inverse)."""
+    rows, cols = A.shape
+    inverse = _core.DampedInverse(rows, cols, threshold, damping, 0.0, True)
+    s_min = inverse.update(np.ascontiguousarray(A, dtype=float))
+    out = np.empty((cols, rows))
+    inverse.apply_svd(out)
+    return out, s_min
 
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
@@ -63,30 +75,10 @@ def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
     return (np.asarray(a) + math.pi) % _TWO_PI - math.pi
 
 
-def vee(S: np.ndarray) -> np.ndarray:
-    """The vector ``w`` of the skew part of a 3x3 matrix: ``[w]x = (S - S^T) / 2``."""
-    return np.array([S[2, 1] - S[1, 2], S[0, 2] - S[2, 0], S[1, 0] - S[0, 1]]) * 0.5
-
-
 def so3_log(R: np.ndarray) -> np.ndarray:
     """Rotation vector ``theta * axis`` of a rotation matrix (the SO(3) log map, ``theta`` in
     ``[0, pi]``); exact near the identity and at ``theta = pi``."""
-    cos_theta = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
-    cos_theta = min(1.0, max(-1.0, cos_theta))
-    theta = math.acos(cos_theta)
-    w = vee(R)  # sin(theta) * axis
-    sin_theta = math.sin(theta)
-    if theta < 1e-6:
-        return w  # theta/sin(theta) = 1 + O(theta^2)
-    if math.pi - theta > 1e-4:
-        return w * (theta / sin_theta)
-    # near pi: axis from the symmetric part (R + R^T) / 2 = cos I + (1 - cos) a a^T
-    B = 0.5 * (R + R.T) - cos_theta * np.eye(3)
-    column = B[:, int(np.argmax(np.diag(B)))]
-    axis = column / math.sqrt(float(column @ column))
-    if float(axis @ w) < 0.0:  # sign from the (small) skew part, when there is one
-        axis = -axis
-    return axis * theta
+    return np.array(_core.so3_log(np.ascontiguousarray(R, dtype=float)))
 
 
 def so3_exp(phi: np.ndarray) -> np.ndarray:

@@ -1,9 +1,8 @@
 """The daemon (`uvmsd run`): a real-time multirate loop with modes, watchdogs and safety.
 
-- :mod:`.step`: :class:`ControlStep`, the control tick shared with `uvmsd sim` (estimate ->
-  evaluate -> slow/fast control);
-- :mod:`.tick`: :class:`DaemonTick`, modes, watchdogs, reference and torque safety around it
-  (no clock, no thread: testable in lock-step);
+- :mod:`.tick`: :class:`DaemonTick`, modes, watchdogs, reference and torque safety around the
+  control tick :class:`~uvmsd.control.step.ControlStep` (no clock, no thread: testable in
+  lock-step);
 - :mod:`.executive`: :class:`Executive`, the control thread on absolute deadlines;
 - :mod:`.daemon`: :class:`Daemon`, set-up, supervisor, signals, sd_notify, summary;
 - :mod:`.modes`, :mod:`.safety`, :mod:`.timing`, :mod:`.rt`, :mod:`.notify`, :mod:`.mission`,
@@ -17,12 +16,10 @@ from .executive import Executive
 from .mission import Mission, load_mission, mission_names
 from .modes import TRANSITIONS, Flag, Mode, ModeMachine
 from .notify import Notifier
-from .step import ControlStep
 from .tick import DaemonTick
 
 __all__ = [
     "TRANSITIONS",
-    "ControlStep",
     "Daemon",
     "DaemonTick",
     "Executive",

@@ -35,6 +35,7 @@ from ..config.loop import LoopConfig
 from ..control.joint_hold import JointHoldLaw, arm_clear
 from ..control.reach import Reach
 from ..control.settings import ControlSettings
+from ..control.step import ControlStep, finite
 from ..control.types import StateEstimate, ToolReference
 from ..model import ModelData, UvmsModel
 from ..trajectory import (
@@ -51,7 +52,6 @@ from .commands import ModeCommand, ShoreCommand, TargetCommand, parse_command, r
 from .mission import Trajectory, move_to
 from .modes import Flag, Mode, ModeMachine
 from .safety import clamp_torque, safe_torque
-from .step import ControlStep, finite
 
 REJOIN_M = 0.1  # m: a held vehicle position replaced by a fresh one this far off ...
 REJOIN_RAD = 0.1  # rad: ... or a held attitude: a vehicle reset (the reference re-anchored)

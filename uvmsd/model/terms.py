@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from . import _core
 from .build import UvmsModel
 from .dynamics import ModelData, hydro_jacobian_time_variation, hydrodynamic_wrenches
 from .kinematics import J_v
@@ -19,12 +20,17 @@ from .spatial import crf, crf_bar, crm, motion_transform, skew, spatial_inertia
 
 
 def damped_pinv(A: np.ndarray, damping: float = 1e-3) -> np.ndarray:
-    """Singularity-robust pseudo-inverse ``A^T (A A^T + lambda^2 I)^-1`` (Eqs. 10, 58).
+    """Singularity-robust pseudo-inverse ``A^T (A A^T + lambda^2 I)^-1`` (Eqs. 10, 58), the
+    compiled core's damped inverse with a fixed ``lambda = damping`` (a new array).
 
     With ``damping = 0`` this is the Moore-Penrose inverse of a full-row-rank ``A`` (Eq. 58).
     """
-    rows = A.shape[0]
-    return A.T @ np.linalg.solve(A @ A.T + damping**2 * np.eye(rows), np.eye(rows))
+    rows, cols = A.shape
+    inverse = _core.DampedInverse(rows, cols, 1.0, 0.0)
+    inverse.fix(damping**2)
+    out = np.empty((cols, rows))
+    inverse.apply(np.ascontiguousarray(A, dtype=float), out)
+    return out
 
 
 def tool_offset(data: ModelData) -> np.ndarray:

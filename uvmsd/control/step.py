@@ -5,7 +5,8 @@ working data) and runs the fast-tick sequence of docs/daemon.md: estimate the ve
 (held or predicted between vehicle messages) -> evaluate the model once at the estimate ->
 the slow task when due (``u_slow``, ``tau_v`` held between slow ticks, Eqs. 59-66) -> the fast
 task -> the command. It knows nothing of clocks, threads or modes: the caller passes the time,
-the measurements and the reference sampled at that time.
+the measurements and the reference sampled at that time. With the compiled two-time-scale law
+and a fresh vehicle state a tick is one call into the compiled core (``cpp/step.cpp``).
 """
 
 from __future__ import annotations
@@ -15,12 +16,17 @@ import math
 import numpy as np
 
 from ..backend import Measurements
-from ..control import make_controller
-from ..control.estimator import VehicleEstimator
-from ..control.joint_hold import JointHoldLaw, JointOutput
-from ..control.settings import ControlSettings
-from ..control.types import ControlOutput, StateEstimate, ToolReference
-from ..model import ModelData, UvmsModel, configuration, evaluate
+from ..model import ModelData, UvmsModel, _core, configuration, evaluate
+from . import make_controller
+from .estimator import VehicleEstimator, estimate
+from .joint_hold import JointHoldLaw, JointOutput
+from .linalg import finite
+from .settings import ControlSettings
+from .two_time_scale import TwoTimeScaleController
+from .types import ControlOutput, StateEstimate, ToolReference
+
+__all__ = ["ControlStep", "finite"]
+_NONE = np.zeros(0)
 
 
 class ControlStep:
@@ -44,12 +50,25 @@ class ControlStep:
         self.qpin = np.zeros(model.nq)
         self.mu = np.zeros(model.nv)
         self.estimate: StateEstimate | None = None
-        self.started = False
-        self._q_ddot: np.ndarray | None = None
-        self._tau_v: np.ndarray | None = None
+        compiled = isinstance(self.law, TwoTimeScaleController)
+        # the tick's state in the core: started, the last q_ddot and tau_v (Eq. 51's inputs)
+        self.core = _core.Step(model.core, self.data.core, self.estimator.core,
+                               self.law.core if compiled else None)
+        # one call per tick: the compiled law, no Python part in its slow tick
+        self._fused = compiled and not settings.reaction_feedforward
+        self._with_nu_dot = self.estimator.mode == "model"
         self._stale = [False, False]  # position, attitude held at the last tick
         self._eta_held = np.zeros(6)
         self.rejoin_step = np.zeros(2)  # m, rad: how far a part jumped as it became fresh
+
+    @property
+    def started(self) -> bool:
+        """The controller was reset at the first estimate of this run."""
+        return self.core.started
+
+    @started.setter
+    def started(self, value: bool) -> None:
+        self.core.started = value
 
     def restart(self) -> None:
         """Reset the controller at the next tick (not real-time critical): after a fault or
@@ -61,11 +80,10 @@ class ControlStep:
         """The tick's state estimate from ``meas`` (real-time). A stale part of the vehicle
         state is held where it was last fresh and its velocity taken as zero: an old position
         does not throw away a fresh attitude (ArduSub without a position source sends none)."""
-        joints = meas.joints
-        est = self.estimator.update(
-            t, meas.vehicle, joints.q, joints.qdot, joint_age,
-            self.data if self.started else None, self._q_ddot, self._tau_v,
-        )
+        joints, v = meas.joints, meas.vehicle
+        self.core.estimate(t, v.eta, v.nu, v.attitude_stamp, v.position_stamp, joints.q,
+                           joints.qdot)
+        est = estimate(self.estimator.core, joints.q, joints.qdot, joint_age, self._with_nu_dot)
         self.rejoin_step[:] = 0.0
         for k, stale in enumerate((stale_position, stale_attitude)):
             part = _PARTS[k]
@@ -104,7 +122,7 @@ class ControlStep:
         elif slow:
             law.update_slow(t, est, self.data)
         out = law.update_fast(t, est, ref, self.data)
-        self._q_ddot, self._tau_v = out.u, out.tau_v
+        self.core.record(out.u, _NONE if out.tau_v is None else out.tau_v)
         return out
 
     def joint_control(self, est: StateEstimate, law: JointHoldLaw, q_d: np.ndarray,
@@ -112,7 +130,7 @@ class ControlStep:
         """The joint-space law at the evaluated ``self.data`` (real-time); the tool-space
         controller restarts when it takes over again."""
         out = law.update(est, self.data, q_d, qdot_d, qddot_d)
-        self._q_ddot, self._tau_v = out.u, None
+        self.core.record(out.u, _NONE)
         self.started = False
         return out
 
@@ -121,16 +139,18 @@ class ControlStep:
                  stale_attitude: bool = False) -> ControlOutput:
         """One tick: estimate, evaluate, control (real-time; never raises for bad inputs);
         a stale vehicle state turns u_slow off."""
-        est = self.estimate = self.state(t, meas, joint_age, stale_position, stale_attitude)
-        self.evaluate(est)
-        return self.control(t, est, ref, slow, stale_position or stale_attitude)
+        stale = stale_position or stale_attitude or self._stale[0] or self._stale[1]
+        if not (self._fused and not stale):
+            est = self.estimate = self.state(t, meas, joint_age, stale_position, stale_attitude)
+            self.evaluate(est)
+            return self.control(t, est, ref, slow, stale_position or stale_attitude)
+        joints, v = meas.joints, meas.vehicle
+        self.rejoin_step[:] = 0.0
+        self.core.tick(t, v.eta, v.nu, v.attitude_stamp, v.position_stamp, joints.q, joints.qdot,
+                       ref.p, ref.R, ref.v, ref.w, ref.a, ref.alpha, slow)
+        self.estimate = estimate(self.estimator.core, joints.q, joints.qdot, joint_age,
+                                 self._with_nu_dot)
+        return self.law.output()
 
 
 _PARTS = (slice(0, 3), slice(3, 6))  # position, attitude of eta (and their rates in nu)
-_add = np.add.reduce
-
-
-def finite(x: np.ndarray) -> bool:
-    """True when every entry of ``x`` is finite (real-time: one reduction, ~0.7 us; a sum that
-    overflows, |x| ~ 1e308, also counts as non-finite)."""
-    return math.isfinite(_add(x, None))
