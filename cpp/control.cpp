@@ -100,7 +100,7 @@ void TwoTimeScale::hold_safe(int why) {
 const Output &TwoTimeScale::safe(int why) {
   ++fault_count;
   last_fault = why;
-  out.safe(s.passive);
+  out.safe();
   return out;
 }
 
@@ -139,7 +139,7 @@ void TwoTimeScale::slow(double t, const Estimate &est, const Data &data) {
   }
   // Eq. 57: rank and margin of A (m/rad)
   slow_inverse.update(A);
-  const auto &sv = slow_inverse.svd.singularValues();
+  const Vector &sv = slow_inverse.singular_values();
   sigma_max = sv.size() ? sv[0] : 0.0;
   coupling_rank = 0;
   for (Eigen::Index i = 0; i < sv.size(); ++i)
@@ -175,7 +175,7 @@ void TwoTimeScale::slow(double t, const Estimate &est, const Data &data) {
     // A u_slow = -S (nu_dot_ref + M11^-1 h1')[dofs], Eq. 58's inverse damped on A's scale
     Eigen::Matrix<double, Eigen::Dynamic, 1, 0, 6, 1> rhs(l);
     for (int r = 0; r < l; ++r) rhs[r] = b[s.dofs[r]] * (s.dofs[r] < 3 ? 1.0 : lever);
-    u_slow.noalias() = -slow_inverse.apply_svd() * rhs;
+    u_slow.noalias() = -slow_inverse.apply_svd(A) * rhs;
     const double norm = u_slow.norm();
     u_slow_saturated = norm > s.u_slow_limit;
     if (u_slow_saturated) {

@@ -7,6 +7,7 @@
 #pragma once
 
 #include <Eigen/Cholesky>
+#include <Eigen/Eigenvalues>
 #include <Eigen/SVD>
 
 #include "core.hpp"
@@ -31,22 +32,27 @@ void configuration(const Vector6 &eta, const VectorRef &q, VectorOut qpin);
 // ------------------------------------------------------------------ Eqs. 10, 58: damped inverse
 // A# = A^T (A A^T + lambda^2 I)^-1, lambda^2 = damping^2 (1 - (s_min / threshold)^2) while the
 // smallest singular value s_min of A is below threshold (else `floor`): lambda^2 is chosen by
-// `update` (one SVD, the slow rate) and applied by `apply` (one Cholesky solve, the fast rate;
-// the floor keeps its factor positive definite). With `svd_form`, `apply_svd` gives the same
-// inverse from update's SVD, V diag(s / (s^2 + lambda^2)) U^T, exact at lambda = 0 (zero
-// singular values dropped): for a matrix used once per update.
+// `update` at the slow rate and applied by `apply` (one Cholesky solve, the fast rate; the
+// floor keeps its factor positive definite). `update` takes s_min from the eigenvalues of
+// A A^T (s^2; a third of an SVD's cost, exact to ~1e-8 s_max: enough to choose lambda). With
+// `svd_form` it takes the singular values (exact near zero) and `apply_svd` gives the inverse
+// from A's SVD, V diag(s / (s^2 + lambda^2)) U^T, exact at lambda = 0 (zero singular values
+// dropped): for a matrix used once per update.
 struct DampedInverse {
   DampedInverse(int rows, int cols, double threshold, double damping, double floor = 1e-12,
                 bool svd_form = false);
   double update(const Eigen::Ref<const Matrix> &A);  // returns s_min
   const Matrix &apply(const Eigen::Ref<const Matrix> &A);  // into `pinv` (cols x rows)
-  const Matrix &apply_svd();                              // of the last update's A
+  const Matrix &apply_svd(const Eigen::Ref<const Matrix> &A);  // svd_form, the updated A
   void fixed(double lam2_) { lam2 = lam2_; }             // a constant damping (Eq. 10)
+  const Vector &singular_values() const { return s; }    // descending
 
   double threshold, damping, floor, lam2, s_min = 0.0;
-  Eigen::JacobiSVD<Matrix> svd;
+  bool svd_form;
+  Eigen::JacobiSVD<Matrix> svd, svd_uv;
+  Eigen::SelfAdjointEigenSolver<Matrix> eig;
   Matrix G, W, pinv;
-  Vector gain;
+  Vector s, gain;
   Eigen::LLT<Matrix> llt;
 };
 
@@ -62,7 +68,7 @@ struct Limits {
 // The result of a fast tick (ControlOutput).
 struct Output {
   explicit Output(int n);
-  void safe(bool passive);  // zero torque, zero vehicle wrench, fault set
+  void safe();  // zero torque, zero vehicle wrench, fault set
   Vector tau_m, u_fast, u_slow, u;
   Vector6 tau_v;
   bool saturated = false, torque_saturated = false, joint_limited = false, fault = false;

@@ -227,9 +227,9 @@ void bind_control(nb::module_ &m) {
         return true; }, "A"_a, "out"_a.noconvert(), "out (cols x rows) = A# with the last damping.")
       .def("apply_svd", [](Inverse &i, Out out) {
         const auto &inv = i.inverse;
-        if (!inv.svd.computeU() || out.size() != std::size_t(inv.pinv.size())) return false;
+        if (!inv.svd_form || out.size() != std::size_t(inv.pinv.size())) return false;
         Eigen::Map<uvms::RowMatrix>(out.data(), inv.pinv.rows(), inv.pinv.cols()) =
-            i.inverse.apply_svd();
+            i.inverse.apply_svd(i.A);
         return true; }, "out"_a.noconvert(),
         "out = V diag(s / (s^2 + lambda^2)) U^T of the last update (svd_form only).")
       .def("fix", [](Inverse &i, double lam2) { i.inverse.fixed(lam2); }, "lam2"_a,
@@ -247,14 +247,14 @@ void bind_control(nb::module_ &m) {
         if (!sized(u, nn) || !sized(q, nn) || !sized(qdot, nn) || !sized(M, nn * nn) ||
             !sized(b, nn) || lim.q_min.size() != n || lim.tau_max.size() != n ||
             lim.q_max.size() != n || lim.qdot_max.size() != n) {
-          f.out.safe(false);
+          f.out.safe();
           return false;
         }
         using Map = Eigen::Map<const uvms::Vector>;
         const bool ok = f.finish(lim, Map(u.data(), n), Map(q.data(), n), Map(qdot.data(), n),
                                  Eigen::Map<const uvms::RowMatrix>(M.data(), n, n),
                                  Map(b.data(), n), f.out);
-        if (!ok) f.out.safe(false);
+        if (!ok) f.out.safe();
         return ok; }, "limits"_a, "u"_a, "q"_a, "qdot"_a, "M"_a, "b"_a,
         "Into tau_m, u and the flags; False: non-finite torque (outputs zero, fault).")
       .def_prop_ro("tau_m", [](Finisher &f) { return view(f.out.tau_m.data(), f.out.tau_m.size(), nb::find(&f)); })

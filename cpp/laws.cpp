@@ -99,31 +99,43 @@ void configuration(const Vector6 &eta, const VectorRef &q, VectorOut qpin) {
 // ------------------------------------------------------------------ Eqs. 10, 58
 
 DampedInverse::DampedInverse(int rows, int cols, double threshold_, double damping_,
-                             double floor_, bool svd_form)
+                             double floor_, bool svd_form_)
     : threshold(threshold_), damping(damping_), floor(floor_), lam2(damping_ * damping_),
-      svd(rows, cols, svd_form ? Eigen::ComputeThinU | Eigen::ComputeThinV : 0), G(rows, rows),
-      W(rows, cols), pinv(cols, rows), gain(std::min(rows, cols)), llt(rows) {}
+      svd_form(svd_form_), svd(svd_form_ ? rows : 0, svd_form_ ? cols : 0),
+      svd_uv(svd_form_ ? rows : 0, svd_form_ ? cols : 0,
+             Eigen::ComputeThinU | Eigen::ComputeThinV),
+      eig(rows), G(rows, rows), W(rows, cols), pinv(cols, rows), s(std::min(rows, cols)),
+      gain(std::min(rows, cols)), llt(rows) {}
 
 double DampedInverse::update(const Eigen::Ref<const Matrix> &A) {
-  if (!std::isfinite(A.sum())) {  // the SVD returns no values then: the largest damping
+  if (!std::isfinite(A.sum())) {  // no decomposition then: the largest damping
     lam2 = std::max(damping * damping, floor);
     return s_min = std::numeric_limits<double>::quiet_NaN();
   }
-  svd.compute(A);
-  const auto &s = svd.singularValues();
-  s_min = s[s.size() - 1];
+  const Eigen::Index m = s.size();
+  if (svd_form) {
+    svd.compute(A);
+    s = svd.singularValues();
+  } else {  // s_i^2 = the eigenvalues of A A^T (ascending), the largest min(rows, cols) of them
+    G.noalias() = A * A.transpose();
+    eig.compute(G, Eigen::EigenvaluesOnly);
+    const auto &ev = eig.eigenvalues();
+    for (Eigen::Index i = 0; i < m; ++i) s[i] = std::sqrt(std::max(ev[ev.size() - 1 - i], 0.0));
+  }
+  s_min = s[m - 1];
   const double ratio = std::min(s_min / threshold, 1.0);
   lam2 = s_min < threshold ? std::max(damping * damping * (1.0 - ratio * ratio), floor) : floor;
   return s_min;
 }
 
-const Matrix &DampedInverse::apply_svd() {
-  const auto &s = svd.singularValues();
-  for (Eigen::Index i = 0; i < s.size(); ++i) {
-    const double denom = s[i] * s[i] + lam2;
-    gain[i] = denom > 1e-300 ? s[i] / denom : 0.0;
+const Matrix &DampedInverse::apply_svd(const Eigen::Ref<const Matrix> &A) {
+  svd_uv.compute(A);
+  const auto &sv = svd_uv.singularValues();
+  for (Eigen::Index i = 0; i < sv.size(); ++i) {
+    const double denom = sv[i] * sv[i] + lam2;
+    gain[i] = denom > 1e-300 ? sv[i] / denom : 0.0;
   }
-  pinv.noalias() = svd.matrixV() * gain.asDiagonal() * svd.matrixU().transpose();
+  pinv.noalias() = svd_uv.matrixV() * gain.asDiagonal() * svd_uv.matrixU().transpose();
   return pinv;
 }
 
@@ -143,13 +155,12 @@ Output::Output(int n)
     : tau_m(Vector::Zero(n)), u_fast(Vector::Zero(n)), u_slow(Vector::Zero(n)),
       u(Vector::Zero(n)), tau_v(Vector6::Zero()) {}
 
-void Output::safe(bool passive) {
+void Output::safe() {
   tau_m.setZero();
   u_fast.setZero();
   u_slow.setZero();
   u.setZero();
   tau_v.setZero();
-  (void)passive;  // the vehicle wrench is zero either way (None in Python when passive)
   saturated = torque_saturated = joint_limited = u_slow_saturated = u_slow_active = false;
   fault = true;
 }

@@ -144,7 +144,8 @@ def test_compiled_pieces_are_the_numpy_pieces(model):
     A[2] = A[1] + 1e-3 * rng.normal(0, 1, 6)  # nearly rank-deficient: damped
     inverse = TaskInverse(3, 6, 0.1, 0.05)
     s_min = inverse.update(A)
-    np.testing.assert_allclose(s_min, np.linalg.svd(A, compute_uv=False)[-1], rtol=1e-10)
+    # from the eigenvalues of A A^T: exact to ~1e-16 s_max^2 / s_min^2 relative (here ~1e-10)
+    np.testing.assert_allclose(s_min, np.linalg.svd(A, compute_uv=False)[-1], rtol=1e-7)
     lam2 = 0.05**2 * (1 - (s_min / 0.1) ** 2)
     np.testing.assert_allclose(inverse.apply(A), A.T @ np.linalg.inv(A @ A.T + lam2 * np.eye(3)),
                                rtol=1e-9)
