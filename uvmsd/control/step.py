@@ -49,7 +49,8 @@ class ControlStep:
         self.data = ModelData(model)
         self.qpin = np.zeros(model.nq)
         self.mu = np.zeros(model.nv)
-        self.estimate: StateEstimate | None = None
+        self._estimate: StateEstimate | None = None
+        self._lazy: tuple[np.ndarray, np.ndarray, float] | None = None  # a one-call tick's
         compiled = isinstance(self.law, TwoTimeScaleController)
         # the tick's state in the core: started, the last q_ddot and tau_v (Eq. 51's inputs)
         self.core = _core.Step(model.core, self.data.core, self.estimator.core,
@@ -60,6 +61,19 @@ class ControlStep:
         self._stale = [False, False]  # position, attitude held at the last tick
         self._eta_held = np.zeros(6)
         self.rejoin_step = np.zeros(2)  # m, rad: how far a part jumped as it became fresh
+
+    @property
+    def estimate(self) -> StateEstimate | None:
+        """The last tick's state estimate (after a one-call tick built on first access)."""
+        if self._lazy is not None:
+            q, qdot, joint_age = self._lazy
+            self._estimate = estimate(self.estimator.core, q, qdot, joint_age, self._with_nu_dot)
+            self._lazy = None
+        return self._estimate
+
+    @estimate.setter
+    def estimate(self, est: StateEstimate | None) -> None:
+        self._estimate, self._lazy = est, None
 
     @property
     def started(self) -> bool:
@@ -148,8 +162,7 @@ class ControlStep:
         self.rejoin_step[:] = 0.0
         self.core.tick(t, v.eta, v.nu, v.attitude_stamp, v.position_stamp, joints.q, joints.qdot,
                        ref.p, ref.R, ref.v, ref.w, ref.a, ref.alpha, slow)
-        self.estimate = estimate(self.estimator.core, joints.q, joints.qdot, joint_age,
-                                 self._with_nu_dot)
+        self._lazy = (joints.q, joints.qdot, joint_age)
         return self.law.output()
 
 
