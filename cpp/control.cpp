@@ -204,8 +204,11 @@ const Output &TwoTimeScale::fast(double t, const Estimate &est, const ToolRefere
   dt = std::isnan(t_fast) ? 0.0 : std::min(std::max(t - t_fast, 0.0), 0.1);
   t_fast = t;
   if (!finite(est)) return safe(kNonFiniteState);
-  // the tool twist J_e mu and Eq. 62's reference
-  Vector6 twist = data.J_e.leftCols<6>() * est.nu;
+  // the tool twist J_e mu and Eq. 62's reference (fixed-size blocks and noalias products:
+  // no temporaries on the heap)
+  const auto J_ev = data.J_e.block<6, 6>(0, 0);
+  Vector6 twist;
+  twist.noalias() = J_ev * est.nu;
   twist.noalias() += data.J_e.rightCols(n) * est.qdot;
   tool_acceleration_ref(ref, data.p_e, data.R_e, twist, s.K_P, s.K_D, &integral, dt, a_ref);
   task_jacobian(data);
@@ -226,7 +229,8 @@ const Output &TwoTimeScale::fast(double t, const Estimate &est, const ToolRefere
   if (s.free_floating) {  // b = J_e_dot mu - J_e,v M11^-1 (h1 - tau_v) (Eq. 51 in Eq. 60)
     w6 = M11_inv_h1;
     if (has_inv) w6 -= M11_inv_tau_v_eff;
-    bias = data.Jdot_mu_e - data.J_e.leftCols<6>() * w6;
+    bias = data.Jdot_mu_e;
+    bias.noalias() -= J_ev * w6;
   } else {  // b = J_e_dot mu + J_e,v nu_dot, nu_dot measured, predicted or by Eq. 51
     if (est.has_nu_dot) {
       nu_dot = est.nu_dot;
@@ -234,7 +238,8 @@ const Output &TwoTimeScale::fast(double t, const Estimate &est, const ToolRefere
       nu_dot_eq51(data, u_prev, nullptr, llt6, nu_dot);
       if (has_inv) nu_dot += M11_inv_tau_v_eff;
     }
-    bias = data.Jdot_mu_e + data.J_e.leftCols<6>() * nu_dot;
+    bias = data.Jdot_mu_e;
+    bias.noalias() += J_ev * nu_dot;
   }
   const Matrix &J_pinv = inverse.apply(J_task);
   // the posture task -K (q - q_0) - D qdot in the task's null space (when it leaves freedom)

@@ -51,7 +51,7 @@ struct DampedInverse {
   bool svd_form;
   Eigen::JacobiSVD<Matrix> svd, svd_uv;
   Eigen::SelfAdjointEigenSolver<Matrix> eig;
-  Matrix G, W, pinv;
+  Matrix G, W, pinv, VS;
   Vector s, gain;
   Eigen::LLT<Matrix> llt;
 };

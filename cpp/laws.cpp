@@ -104,7 +104,8 @@ DampedInverse::DampedInverse(int rows, int cols, double threshold_, double dampi
       svd_form(svd_form_), svd(svd_form_ ? rows : 0, svd_form_ ? cols : 0),
       svd_uv(svd_form_ ? rows : 0, svd_form_ ? cols : 0,
              Eigen::ComputeThinU | Eigen::ComputeThinV),
-      eig(rows), G(rows, rows), W(rows, cols), pinv(cols, rows), s(std::min(rows, cols)),
+      eig(rows), G(rows, rows), W(rows, cols), pinv(cols, rows), VS(cols, std::min(rows, cols)),
+      s(std::min(rows, cols)),
       gain(std::min(rows, cols)), llt(rows) {}
 
 double DampedInverse::update(const Eigen::Ref<const Matrix> &A) {
@@ -135,7 +136,8 @@ const Matrix &DampedInverse::apply_svd(const Eigen::Ref<const Matrix> &A) {
     const double denom = sv[i] * sv[i] + lam2;
     gain[i] = denom > 1e-300 ? sv[i] / denom : 0.0;
   }
-  pinv.noalias() = svd_uv.matrixV() * gain.asDiagonal() * svd_uv.matrixU().transpose();
+  VS.noalias() = svd_uv.matrixV() * gain.asDiagonal();
+  pinv.noalias() = VS * svd_uv.matrixU().transpose();
   return pinv;
 }
 

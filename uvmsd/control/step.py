@@ -50,7 +50,8 @@ class ControlStep:
         self.qpin = np.zeros(model.nq)
         self.mu = np.zeros(model.nv)
         self._estimate: StateEstimate | None = None
-        self._lazy: tuple[np.ndarray, np.ndarray, float] | None = None  # a one-call tick's
+        # (q, qdot, joint_age) of a one-call tick whose estimate is not built yet
+        self._lazy: tuple[np.ndarray, np.ndarray, float] | None = None
         compiled = isinstance(self.law, TwoTimeScaleController)
         # the tick's state in the core: started, the last q_ddot and tau_v (Eq. 51's inputs)
         self.core = _core.Step(model.core, self.data.core, self.estimator.core,
