@@ -21,7 +21,7 @@ import pytest
 from uvmsd.bench.procs import spawn_daemon
 from uvmsd.cli import main
 from uvmsd.daemon import Daemon, Executive, Notifier, RunOptions, rt
-from uvmsd.daemon.timing import TimingStats, percentiles, wait_until
+from uvmsd.timing import TimingStats, percentiles, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 SUMMARY_KEYS = ("ticks", "overruns", "wake_p50_us", "wake_p99_us", "wake_max_us",

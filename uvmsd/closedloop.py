@@ -4,8 +4,8 @@ Simulated time advances with the control ticks (faster than real time): each fas
 backend (which integrates the plant up to the tick's time), estimates the vehicle state from the
 simulated MAVLink-rate sensing, evaluates the model once at the estimate, runs the slow task
 every k-th tick and the fast task every tick, and writes the torques (one
-:class:`~uvmsd.daemon.step.ControlStep`, the step the daemon's tick runs too), through the
-daemon's loop (:class:`~uvmsd.daemon.executive.ControlLoop`) on a lock-step clock. The metrics
+:class:`~uvmsd.control.step.ControlStep`, the step the daemon's tick runs too), through the
+daemon's loop (:class:`~uvmsd.control_loop.ControlLoop`) on a lock-step clock. The metrics
 compare the plant's TRUE tool pose with the reference, sampled every ``metrics_every`` ticks.
 """
 
@@ -24,12 +24,12 @@ from sim.backend import SimBackend, passive_equilibrium
 
 from .backend import Command
 from .control.linalg import so3_log, wrap_angle
+from .control.step import ControlStep
 from .control.types import ToolReference
-from .daemon.executive import ControlLoop, LockStep
-from .daemon.step import ControlStep
-from .daemon.timing import TimingStats
+from .control_loop import ControlLoop, LockStep
 from .model import ModelData, build_model, configuration, evaluate
 from .scenario import Scenario, scenario_plant, scenario_settings, sim_options, trajectory
+from .timing import TimingStats
 
 Progress = Callable[[float, float], None]  # (simulated time, duration), s
 

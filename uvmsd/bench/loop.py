@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from ..daemon.timing import percentiles
+from ..timing import percentiles
 
 NAME = "loop"
 HELP = "the daemon in real time at 500 Hz and 1 kHz with telemetry vs a bare sleep loop"

@@ -1,14 +1,12 @@
 """The daemon (`uvmsd run`): a real-time multirate loop with modes, watchdogs and safety.
 
-- :mod:`.step`: :class:`ControlStep`, the control tick shared with `uvmsd sim` (estimate ->
-  evaluate -> slow/fast control);
-- :mod:`.tick`: :class:`DaemonTick`, modes, watchdogs, reference and torque safety around it
-  (no clock, no thread: testable in lock-step);
-- :mod:`.executive`: :class:`ControlLoop`, the one loop of every run (read -> tick -> write ->
-  record) on a real-time or lock-step clock, and :class:`Executive`, the control thread running
-  it on absolute deadlines;
+- :mod:`.tick`: :class:`DaemonTick`, modes, watchdogs, reference and torque safety around the
+  control tick :class:`~uvmsd.control.step.ControlStep` (no clock, no thread: testable in
+  lock-step);
+- :mod:`.executive`: :class:`Executive`, the control thread running the one loop of every run
+  (:class:`~uvmsd.control_loop.ControlLoop`) on absolute deadlines;
 - :mod:`.daemon`: :class:`Daemon`, set-up, supervisor, signals, sd_notify, summary;
-- :mod:`.modes`, :mod:`.safety`, :mod:`.timing`, :mod:`.rt`, :mod:`.notify`, :mod:`.mission`,
+- :mod:`.modes`, :mod:`.safety`, :mod:`.rt`, :mod:`.notify`, :mod:`.mission`,
   :mod:`.link`.
 """
 
@@ -19,12 +17,10 @@ from .executive import Executive
 from .mission import Mission, load_mission, mission_names
 from .modes import TRANSITIONS, Flag, Mode, ModeMachine
 from .notify import Notifier
-from .step import ControlStep
 from .tick import DaemonTick
 
 __all__ = [
     "TRANSITIONS",
-    "ControlStep",
     "Daemon",
     "DaemonTick",
     "Executive",
