@@ -127,7 +127,7 @@ class Remote:
 
 
 if __name__ == "__main__":
-    from sim.priority import as_hardware
+    from sim.priority import BUS_PRIORITY, as_hardware
 
-    as_hardware()  # a bus: hardware, before any thread starts
+    as_hardware(BUS_PRIORITY)  # a bus: hardware, before any thread starts
     _serve(Connection(int(sys.argv[1])))

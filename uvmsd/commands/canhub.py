@@ -55,9 +55,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from sim.canhub import CanHub, HubFaults
-    from sim.priority import as_hardware
+    from sim.priority import BUS_PRIORITY, as_hardware
 
-    as_hardware()  # before any thread starts
+    as_hardware(BUS_PRIORITY)  # before any thread starts
 
     try:
         faults = HubFaults(drop=args.drop, delay_s=args.delay_ms / 1000.0,

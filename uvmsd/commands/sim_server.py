@@ -55,10 +55,10 @@ def main(args: argparse.Namespace) -> int:
     import numpy as np
 
     from sim.hil_server import DEFAULT_RATES, HilServer, ServerOptions, counterpart_url
-    from sim.priority import as_hardware
+    from sim.priority import PLANT_PRIORITY, as_hardware
     from uvmsd.errors import UvmsError
 
-    as_hardware()  # before any thread starts
+    as_hardware(PLANT_PRIORITY)  # before any thread starts
 
     cfg = load(args.config)
     if args.can_port is not None:
