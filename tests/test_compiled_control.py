@@ -97,8 +97,8 @@ def _numpy_tick(model, s, data, est, ref):
 @pytest.mark.parametrize("task", ["pose", "position"])
 def test_compiled_law_is_the_numpy_law(model, law, task):
     """tau_m, u_fast and tau_v of the compiled first tick equal the numpy formulas (Eq. 48
-    with K_vd, Eqs. 52-65 on the DOF subset, the soft limits, the clamp): measured to ~1e-13
-    relative."""
+    with K_vd, Eqs. 52-65 on the DOF subset, the soft limits, the clamp). Measured relative
+    differences: tau_v 1e-16, u_fast 5e-13, tau_m 3e-14."""
     rng = np.random.default_rng(11)
     for _ in range(8):
         s = ControlSettings(u_fast_law=law, task=task, K_v=(50.0,) * 6, K_vd=(20.0,) * 6,
@@ -113,9 +113,9 @@ def test_compiled_law_is_the_numpy_law(model, law, task):
         out = c.update_fast(0.0, est, ref, data)
         tau_m, u_fast, tau_v = _numpy_tick(model, s, data, est, ref)
         assert not out.fault
-        np.testing.assert_allclose(out.tau_v, tau_v, rtol=1e-9, atol=1e-9)
-        np.testing.assert_allclose(out.u_fast, u_fast, rtol=1e-7, atol=1e-7)
-        np.testing.assert_allclose(out.tau_m, tau_m, rtol=1e-7, atol=1e-7)
+        np.testing.assert_allclose(out.tau_v, tau_v, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(out.u_fast, u_fast, rtol=2e-12, atol=1e-10)
+        np.testing.assert_allclose(out.tau_m, tau_m, rtol=1e-12, atol=1e-10)
 
 
 def test_compiled_pieces_are_the_numpy_pieces(model):
