@@ -22,6 +22,7 @@ using MatrixRef = Eigen::Ref<const RowMatrix>;
 // ------------------------------------------------------------------ vehicle kinematics (Eq. 1)
 double wrap_angle(double a);                            // to [-pi, pi)
 Mat3 rotation_rpy(double roll, double pitch, double yaw);  // NED <- body, ZYX
+Mat3 euler_rate(double roll, double pitch);  // T(eta_2): eta_2_dot = T nu_2 (Eq. 1)
 Matrix6 J_v(const Vector6 &eta);                        // eta_dot = J_v(eta) nu
 Matrix6 J_v_inv(const Vector6 &eta);
 Matrix6 J_v_dot(const Vector6 &eta, const Vector6 &nu);  // along eta_dot = J_v nu

@@ -60,11 +60,9 @@ void Estimator::update(double t_now, const Vector6 &eta_m, const Vector6 &nu_m,
       attitude_stamp = att_stamp;
       const double a = age(t_now, att_stamp);
       const Vector3 rates_now = rates + nu_dot.tail<3>() * a;
-      const double cr = std::cos(angles[0]), sr = std::sin(angles[0]),
-                   cp = std::cos(angles[1]), tp = std::tan(angles[1]);
-      Mat3 T;  // Euler-rate matrix at the measured attitude
-      T << 1.0, sr * tp, cr * tp, 0.0, cr, -sr, 0.0, sr / cp, cr / cp;
-      const Vector3 angles_now = angles + T * (0.5 * (rates + rates_now) * a);
+      // Eq. 1's Euler-rate matrix at the measured attitude
+      const Vector3 angles_now =
+          angles + euler_rate(angles[0], angles[1]) * (0.5 * (rates + rates_now) * a);
       for (int i = 0; i < 3; ++i)
         eta[3 + i] = wrap_angle(eta[3 + i] + k * wrap_angle(angles_now[i] - eta[3 + i]));
       nu.tail<3>() += k * (rates_now - nu.tail<3>());

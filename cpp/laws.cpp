@@ -10,6 +10,7 @@ namespace uvms {
 
 namespace {
 constexpr double kPi = 3.14159265358979323846;
+}  // namespace
 
 Mat3 euler_rate(double roll, double pitch) {  // T(eta_2): eta_2_dot = T nu_2 (Fossen 2.28)
   const double cr = std::cos(roll), sr = std::sin(roll), cp = std::cos(pitch),
@@ -18,7 +19,6 @@ Mat3 euler_rate(double roll, double pitch) {  // T(eta_2): eta_2_dot = T nu_2 (F
   T << 1.0, sr * tp, cr * tp, 0.0, cr, -sr, 0.0, sr / cp, cr / cp;
   return T;
 }
-}  // namespace
 
 double wrap_angle(double a) {
   double r = std::fmod(a + kPi, 2.0 * kPi);
