@@ -12,6 +12,11 @@
 extends: odin.yaml
 
 loop:
+  realtime:
+    # no spin before each deadline: on two cores shared with the simulated hardware (plant,
+    # nodes, hub: ~1.5 cores of Python) a 300 us spin per tick is 15 % of a core taken from
+    # them, and it holds the GIL the driver threads need to hand over the joint replies
+    spin_us: 0
   watchdog:
     # the simulated joint nodes are one Python process sharing two cores with the daemon, the
     # hub and the telemetry publisher: on a loaded machine their replies come over 100 ms late

@@ -132,6 +132,45 @@ def encode_command(
     return data
 
 
+class TorqueFrames:
+    """The MIT commands of a torque-only tick (``p = v = kp = kd = 0``, feed-forward ``tau``)
+    of several joints, byte for byte :func:`encode_command`'s: the first 6.5 bytes are the
+    same every tick, so only the 12-bit torques are computed, in one array operation
+    (real-time; a Python float per field per joint cost ~90 us a tick)."""
+
+    def __init__(self, ranges: Sequence[JointRanges]):
+        self.lo = np.array([r.torque[0] for r in ranges])
+        self.hi = np.array([r.torque[1] for r in ranges])
+        zero = [encode_command(r, 0.0, 0.0, 0.0, 0.0, r.torque[0]) for r in ranges]
+        self._head = [d[:6] for d in zero]  # p, v, kp and kd's high byte
+        self._kd_low = [d[6] & 0xF0 for d in zero]  # kd's low nibble, above the torque's top
+        self._x = np.zeros(len(ranges))
+        self._raw = np.zeros(len(ranges), dtype=np.int64)
+
+    def prepare(self, tau: np.ndarray) -> None:
+        """The raw torques of ``tau`` (N m) as :func:`float_to_uint` computes them: NaN -> 0,
+        clipped to the range, then the same operations in the same order."""
+        x = self._x
+        np.copyto(x, tau)
+        np.nan_to_num(x, copy=False, nan=0.0)
+        np.clip(x, self.lo, self.hi, out=x)
+        x -= self.lo
+        x *= 4095
+        x /= self.hi - self.lo
+        np.clip(np.rint(x), 0, 4095, out=x)
+        self._raw[:] = x
+
+    def data(self, i: int) -> bytearray:
+        """Joint ``i``'s command of the torques last prepared."""
+        t = int(self._raw[i])
+        data = bytearray(self._head[i])
+        data.append(self._kd_low[i] | (t >> 8))
+        data.append(t & 0xFF)
+        if data in SPECIAL_FRAMES:
+            data[7] = 0xFB
+        return data
+
+
 def decode_command(r: JointRanges, data: bytes) -> tuple[float, float, float, float, float]:
     """``(position, velocity, kp, kd, torque)`` of an 8-byte command (caller checks length)."""
     p = (data[0] << 8) | data[1]
@@ -354,7 +393,9 @@ class BusLink:
     except :meth:`send`).
 
     ``opener()`` opens the bus (``None``: the ``bus`` handed in is never re-opened nor shut
-    down here); ``on_frame(msg)`` runs on the receive thread for every frame. A failure (a send
+    down here); ``on_frame(msg)`` runs on the receive thread for every frame, and
+    ``on_burst()`` after the last frame of those that arrived together (a node answering all
+    the commands of one write in one write of its own). A failure (a send
     or receive raising, or a socketcand server gone: python-can's client then returns nothing
     from ``recv`` at once, forever, which shows as a receive thread busy for ``_SPINS`` empty
     polls) marks the link down, so sends fail fast. The link's supervisor thread, started with
@@ -368,10 +409,12 @@ class BusLink:
     def __init__(self, name: str, opener: Callable[[], can.BusABC] | None,
                  on_frame: Callable[[can.Message], None], bus: can.BusABC | None = None,
                  on_failure: Callable[[Exception], None] | None = None,
-                 on_reconnect: Callable[[], None] | None = None, retry_s: float = RECONNECT_S):
+                 on_reconnect: Callable[[], None] | None = None, retry_s: float = RECONNECT_S,
+                 on_burst: Callable[[], None] | None = None):
         self.name = name
         self._opener = opener
         self._on_frame = on_frame
+        self._on_burst = on_burst
         self._on_failure = on_failure
         self._on_reconnect = on_reconnect
         self.retry_s = retry_s
@@ -462,18 +505,30 @@ class BusLink:
                 return
             if msg is not None:
                 spins = 0
-                try:
-                    self._on_frame(msg)
-                except Exception:  # noqa: BLE001 - a bad frame must not end the receiving
-                    self.handler_errors += 1
-                    if self.handler_errors == 1:
-                        log.exception("CAN bus %s: frame handler failed", self.name)
+                while msg is not None:
+                    self._handle(self._on_frame, msg)
+                    try:
+                        msg = bus.recv(0.0)  # the rest of the burst, already here
+                    except Exception as e:  # noqa: BLE001 - as above
+                        if not stop.is_set():
+                            self._fail(bus, e)
+                        return
+                if self._on_burst is not None:
+                    self._handle(self._on_burst)
                 continue
             busy = (time.thread_time() - cpu0) / max(time.monotonic() - t0, 1e-9)
             spins = spins + 1 if busy > _SPIN_CPU else 0
             if spins >= _SPINS:
                 self._fail(bus, ConnectionError("the socketcand server closed the connection"))
                 return
+
+    def _handle(self, handler: Callable[..., None], *args: Any) -> None:
+        try:
+            handler(*args)
+        except Exception:  # noqa: BLE001 - a bad frame must not end the receiving
+            self.handler_errors += 1
+            if self.handler_errors == 1:
+                log.exception("CAN bus %s: frame handler failed", self.name)
 
     def _fail(self, bus: can.BusABC, exc: Exception) -> None:
         """Take the link down (any thread, real-time: no thread, no logging here)."""
@@ -538,7 +593,8 @@ class BusLink:
 def open_links(bus_cfgs: Sequence[Any], given: Sequence[can.BusABC] | None,
                on_frame: Callable[[int, can.Message], None],
                on_failure: Callable[[int, Exception], None] | None = None,
-               on_reconnect: Callable[[int], None] | None = None) -> list[BusLink]:
+               on_reconnect: Callable[[int], None] | None = None,
+               on_burst: Callable[[int], None] | None = None) -> list[BusLink]:
     """A started :class:`BusLink` per ``backend.can.buses`` entry (``on_*`` get the bus
     index), on the ``given`` open buses instead when there are some (never re-opened). Raises
     DriverError, with every link opened so far closed, when a bus cannot be opened."""
@@ -549,7 +605,8 @@ def open_links(bus_cfgs: Sequence[Any], given: Sequence[can.BusABC] | None,
                 b.name, None if given is not None else functools.partial(open_bus, b),
                 functools.partial(on_frame, i), given[i] if given is not None else None,
                 on_failure and functools.partial(on_failure, i),
-                on_reconnect and functools.partial(on_reconnect, i)))
+                on_reconnect and functools.partial(on_reconnect, i),
+                on_burst=on_burst and functools.partial(on_burst, i)))
     except DriverError:
         for link in links:
             link.close()
@@ -607,6 +664,7 @@ class CanJoints:
             for j in joints
         ]
         self._batches: list[list[can.Message]] = [[] for _ in can_cfg.buses]  # per tick
+        self._frames = TorqueFrames(self.ranges)
         self.counters = {
             "commands": 0, "replies": 0, "send_errors": 0, "error_frames": 0, "bus_off": 0,
             "short_frames": 0, "unknown_ids": 0, "unknown_nodes": 0, "foreign_commands": 0,
@@ -714,15 +772,15 @@ class CanJoints:
                  if not moving[i] and now - self._enter_sent[i] >= ENTER_RETRY_S]
         if retry and self.active:
             ok &= self._enter_motor_mode(retry)
-        batches = self._batches
+        batches, frames = self._batches, self._frames
+        frames.prepare(tau)
         for i in range(self.n):
             if not moving[i]:
                 # no torque to a joint that has not acknowledged motor mode: a node replies to
                 # every frame, so only then does a reply prove that the enter frame arrived
                 continue
             msg = self._msgs[i]
-            msg.data = bytearray(encode_command(self.ranges[i], 0.0, 0.0, 0.0, 0.0,
-                                                float(tau[i])))
+            msg.data = frames.data(i)
             batches[self._bus_of[i]].append(msg)
         for bus_index, batch in enumerate(batches):  # one write per bus for all its frames
             if batch:

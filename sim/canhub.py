@@ -155,6 +155,9 @@ class CanHub:
         self._seq = itertools.count()
         self._bus_off_requests: deque[float] = deque()  # monotonic ends, from any thread
         self._bus_off_until = -math.inf
+        # clients with output queued in this pass of the loop, written at its end: a burst of
+        # frames (a tick's commands, a node's replies) leaves in one write, not one per frame
+        self._dirty: dict[socket.socket, _Client] = {}
         self.frames_in = 0
         self.payload_bytes = 0
         self.frames_out = 0
@@ -207,6 +210,10 @@ class CanHub:
                 while self._bus_off_requests:
                     self._enter_bus_off(self._bus_off_requests.popleft())
                 self._run_timers()
+                dirty, self._dirty = self._dirty, {}
+                for client in dirty.values():
+                    if self._clients.get(client.sock) is client:
+                        self._flush(client)
         finally:
             self._close_all()
 
@@ -408,10 +415,9 @@ class CanHub:
                 self._queue(client, line)
 
     def _queue(self, client: _Client, line: bytes) -> None:
-        pending = bool(client.outbuf)
         client.outbuf += line
-        if not pending:
-            self._flush(client)
+        if not client.writing:  # else the selector says when it can take more
+            self._dirty[client.sock] = client
 
     def _flush(self, client: _Client) -> None:
         try:

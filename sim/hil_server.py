@@ -148,6 +148,10 @@ class HilServer:
         self._stop = threading.Event()
         self._conn: Any = None
         self._send_lock = threading.Lock()
+        # per bus: the replies to the frames of the burst being received, sent at its end in
+        # one write (as many nodes answering at once; a TCP write per reply cost the hub and
+        # the daemon a wake-up each)
+        self._replies: list[list[can.Message]] = [[] for _ in cfg.backend.can.buses]
         self.boot = math.nan  # monotonic time of time_boot_ms = 0
         self.trace: dict[str, list] = {"t": [], "p_e": []}  # monotonic s, NED m
         self.counters = {"commands": 0, "specials": 0, "malformed": 0, "replies": 0,
@@ -181,7 +185,7 @@ class HilServer:
             self.options.mavlink_url, source_system=mav.target_system,
             source_component=mav.target_component, dialect="ardupilotmega")
         self._links = open_links(self.cfg.backend.can.buses, self._given, self._on_frame,
-                                 self._on_bus_failure, self._on_reconnect)
+                                 self._on_bus_failure, self._on_reconnect, self._send_replies)
         self.backend.activate()
         time.sleep(0.1)  # a socketcand hub delivers to a new client only after a short grace
         self.boot = time.monotonic()
@@ -391,12 +395,18 @@ class HilServer:
                 self.counters["commands"] += 1
             reply = encode_reply(node.ranges, node.node_id, self._q[i] - node.zero,
                                  self._qdot[i], self._tau[i])
-        links = self._links  # empty until open_links returns: its receiving starts before
-        if bus < len(links) and links[bus].send(can.Message(
-                arbitration_id=self._reply_id, is_extended_id=False, data=reply)):
-            self.counters["replies"] += 1
+        self._replies[bus].append(can.Message(arbitration_id=self._reply_id,
+                                              is_extended_id=False, data=reply))
+
+    def _send_replies(self, bus: int) -> None:
+        replies, links = self._replies[bus], self._links  # links: empty until open_links returns
+        if not replies:
+            return
+        if bus < len(links) and links[bus].send_many(replies):
+            self.counters["replies"] += len(replies)
         else:
-            self.counters["reply_errors"] += 1
+            self.counters["reply_errors"] += len(replies)
+        replies.clear()
 
     def _on_bus_failure(self, bus: int, exc: Exception) -> None:
         self.counters["bus_failures"] += 1  # BusLink logs it and re-opens the bus

@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 from drivers.mavlink import mavutil
 from sim.mavproxy import tlog_records
 
-__all__ = ["Autopilot", "tlog_records", "wait_for"]
+__all__ = ["HIL_TEST_CONFIG", "Autopilot", "tlog_records", "wait_for"]
+
+# the loopback rig of the tests: config/odin-hil.yaml at 250 Hz (why: in the file)
+HIL_TEST_CONFIG = Path(__file__).resolve().parent / "hil-ci.yaml"
 M = mavutil.mavlink
 
 

@@ -9,11 +9,15 @@ from __future__ import annotations
 import logging
 import math
 
+import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from drivers.can import (
     SPECIAL_FRAMES,
     JointRanges,
+    TorqueFrames,
     bus_loads,
     check_bus_load,
     decode_command,
@@ -90,6 +94,26 @@ def test_the_special_frame_corner_lowers_the_torque_lsb():
         assert encode_command(r0, *top, float(0xF00 + low)).hex() == "ffffffffffffff" + "fb"
     assert encode_command(r0, *top, float(0xFFF)).hex() == "ffffffffffffffff"  # not special
     assert encode_command(r0, *top, float(0xFFB)).hex() == "ffffffffffffff" + "fb"
+
+
+_TORQUE_RANGES = [R, JointRanges(torque=(-7.5, 12.25)), JointRanges(torque=(0.0, 4095.0)),
+                  JointRanges((-1.0, 0.0), (-1.0, 0.0), (0.0, 4095.0), (-1.0, 0.0), (-1.0, 0.0))]
+
+
+@given(st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64),
+                min_size=len(_TORQUE_RANGES), max_size=len(_TORQUE_RANGES)))
+def test_torque_frames_are_encode_commands_byte_for_byte(tau):
+    """The per-tick vector encoder against the scalar codec, NaN, inf, the range ends and the
+    special-frame corner (the last range: p = v = kp = kd = 0 at their tops) included."""
+    frames = TorqueFrames(_TORQUE_RANGES)
+    frames.prepare(np.array(tau))
+    for i, r in enumerate(_TORQUE_RANGES):
+        assert bytes(frames.data(i)) == encode_command(r, 0.0, 0.0, 0.0, 0.0, tau[i])
+    corner = TorqueFrames(_TORQUE_RANGES[-1:])
+    for raw in (0xFFC, 0xFFD, 0xFFE, 0xFFF):
+        corner.prepare(np.array([float(raw)]))
+        assert bytes(corner.data(0)) == encode_command(_TORQUE_RANGES[-1], 0, 0, 0, 0, raw)
+        assert bytes(corner.data(0)) not in SPECIAL_FRAMES
 
 
 def test_frame_bits():

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.support import HIL_TEST_CONFIG
 from uvmsd.bench import faults
 
 
@@ -17,7 +18,7 @@ from uvmsd.bench import faults
 def test_faults_behave_as_expected(which: str, tmp_path: Path) -> None:
     if which == "tlog" and not faults.tlog_path().exists():
         pytest.skip(f"the ArduSub logs are not beside the checkout ({faults.tlog_path()})")
-    r = faults.run(which, workdir=tmp_path)  # kept by pytest for a failure
+    r = faults.run(which, HIL_TEST_CONFIG, workdir=tmp_path)  # kept by pytest for a failure
     problems = r["problems"] + [f"{x['phase'].name}: {p}" for x in r["rows"]
                                 for p in x["problems"]]
     assert not problems, faults.table([r])

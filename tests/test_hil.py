@@ -12,14 +12,14 @@ import pytest
 
 from drivers.mavlink import MavlinkLink
 from sim.hil_server import counterpart_url
-from tests.support import wait_for
+from tests.support import HIL_TEST_CONFIG, wait_for
 from uvmsd.backend import Command
-from uvmsd.bench.hil import HIL_CONFIG, HilRig, daemon_run, true_summary, wait_for_state
+from uvmsd.bench.hil import HilRig, daemon_run, true_summary, wait_for_state
 from uvmsd.closedloop import run as lockstep
 from uvmsd.config import load_config
 from uvmsd.scenario import load_scenario
 
-CFG = load_config(HIL_CONFIG)
+CFG = load_config(HIL_TEST_CONFIG)
 
 
 
@@ -42,7 +42,7 @@ def test_reach_over_mavlink_and_can():
     nodes decoded within their MIT range. Behaviour only: overruns and latency are the bench's."""
     scenario = load_scenario("reach")
     reference, _ = lockstep(CFG, scenario)
-    with HilRig(CFG, sim_args=("--scenario", "reach", "--rate", "ATTITUDE=50",
+    with HilRig(CFG, HIL_TEST_CONFIG, sim_args=("--scenario", "reach", "--rate", "ATTITUDE=50",
                                "--trace-hz", "50"), sim=False) as rig:
         # the daemon first, as on a vehicle: it catches the arm as the nodes come up
         run = daemon_run(rig.cfg, rig.backend, "reach", plant=rig.start_sim)
@@ -70,7 +70,7 @@ def test_reach_over_mavlink_and_can():
 def test_node_safe_torque_then_silence_gives_stale_stamps_and_link_loss():
     cfg = dataclasses.replace(CFG, backend=dataclasses.replace(
         CFG.backend, mavlink=dataclasses.replace(CFG.backend.mavlink, link_timeout_s=0.5)))
-    with HilRig(cfg) as rig:
+    with HilRig(cfg, HIL_TEST_CONFIG) as rig:
         backend = rig.backend
         assert isinstance(backend.mavlink, MavlinkLink)
         backend.activate()

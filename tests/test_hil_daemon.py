@@ -11,7 +11,7 @@ import socket
 import subprocess
 from pathlib import Path
 
-from uvmsd.bench.hil import HIL_CONFIG
+from tests.support import HIL_TEST_CONFIG
 from uvmsd.bench.procs import free_port, read_event, spawn, spawn_daemon, stop
 from uvmsd.bench.soak import write_soak_config
 
@@ -22,7 +22,7 @@ def test_daemon_reaches_the_reach_target_over_mavlink_and_can(tmp_path: Path) ->
     try:
         can_port = int(read_event(hub, "ready", 30.0)["port"])
         mav_port = free_port(socket.SOCK_DGRAM)
-        config = write_soak_config(HIL_CONFIG, tmp_path / "hil.yaml", mav_port, can_port,
+        config = write_soak_config(HIL_TEST_CONFIG, tmp_path / "hil.yaml", mav_port, can_port,
                                    free_port(socket.SOCK_STREAM))  # an overlay with the ports
         daemon = spawn_daemon("-c", str(config), "--scenario", "reach", "--no-telemetry",
                               "--json", stdout=subprocess.PIPE, stderr=subprocess.PIPE)

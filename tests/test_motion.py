@@ -23,7 +23,15 @@ from uvmsd.daemon import DaemonTick, Mode
 from uvmsd.daemon.commands import ModeCommand, TargetCommand, parse_command, refusal
 from uvmsd.daemon.mission import Passes, load_mission, move_to
 from uvmsd.model import build_model
-from uvmsd.trajectory import JointLimits, JointMove, JointReference, ToolLimits, ToolMove, at_rest
+from uvmsd.trajectory import (
+    JointBrake,
+    JointLimits,
+    JointMove,
+    JointReference,
+    ToolLimits,
+    ToolMove,
+    at_rest,
+)
 
 DT = 0.002
 T0 = 100.0
@@ -251,11 +259,11 @@ def test_fault_reset_holds_the_joints_then_tool_hold_then_home(cfg, model):
     rig.run(5)
     k.command({"kind": "mode", "mode": "hold"})
     rig.run(1)
-    q_reset = k.step.estimate.q.copy()
     assert k.mode is Mode.HOLD and k.hold_kind == "joint" and k.hold_reason == "fault reset"
+    q_stop = k.joint_path.q.copy()  # where the sagging arm is braked to rest
     rig.peak = 0.0
     rig.run(1000)
-    assert np.abs(k.step.estimate.q - q_reset).max() < 0.05
+    assert np.abs(k.step.estimate.q - q_stop).max() < 0.05
     assert rig.peak < 0.8
     k.command({"kind": "mode", "mode": "hold"})  # the arm sagged into its limits: refused
     rig.run(1)
@@ -273,6 +281,62 @@ def test_fault_reset_holds_the_joints_then_tool_hold_then_home(cfg, model):
     assert np.abs(k.step.estimate.q - home).max() < 0.03  # there at the planned time
     rig.run(500)  # then the tool hold (the arm clear) holds the tool in NED
     assert k.faults == 1 and k.hold_kind == "tool"
+
+
+def test_joint_brake_reference_is_consistent_and_stops_where_it_says():
+    """The braking reference: qdot and qddot are the time derivatives of q (central
+    differences), each joint comes to rest after |qdot0| / a at qdot0 |qdot0| / (2 a)."""
+    q0, qdot0, a = np.array([0.3, -1.0, 2.0]), np.array([1.6, -0.4, 0.0]), np.array([8, 2, 5.])
+    brake = JointBrake(10.0, q0, qdot0, a)
+    ref, h = JointReference.zeros(3), 1e-5
+    for t in np.linspace(10.003, 10.497, 40):
+        qs = [brake.sample(t + k * h, ref).q.copy() for k in (-1, 1)]
+        vs = [brake.sample(t + k * h, ref).qdot.copy() for k in (-1, 1)]
+        now = brake.sample(t, ref)
+        stopped = t - 10.0 > np.abs(qdot0) / a + h
+        assert np.allclose((qs[1] - qs[0]) / (2 * h), now.qdot, atol=1e-6)
+        assert np.allclose(((vs[1] - vs[0]) / (2 * h))[stopped], 0.0)
+        moving = t - 10.0 < np.abs(qdot0) / a - h
+        assert np.allclose(now.qddot[moving], (-np.sign(qdot0) * a)[moving])
+    end = brake.sample(20.0, ref)
+    assert np.allclose(end.q, q0 + qdot0 * np.abs(qdot0) / (2 * a)) and not end.qdot.any()
+    assert np.allclose(brake.q, end.q)
+
+
+def test_a_fault_reset_brakes_a_falling_arm_within_its_braking_distance(cfg, model):
+    """A reset that finds joints moving fast (the arm falling while the nodes were limp)
+    brakes them to rest at the deceleration of ``brake_share`` of their spare torque and
+    holds them where they stop, no further than that braking distance + 0.04 rad, the torque
+    < 0.8 tau_max, instead of pulling them back against their momentum."""
+    stale = {"on": False}
+
+    def mutate(meas, t):
+        if stale["on"]:
+            meas.joints.stamp[:] = -1.0
+        return meas
+
+    rig = Rig(cfg, model, mutate=mutate).run(until=lambda k: k.mode is Mode.HOLD)
+    k, plant = rig.tick, rig.backend.plant
+    stale["on"] = True
+    rig.run(until=lambda k: k.mode is Mode.FAULT)
+    stale["on"] = False
+    rig.run(5)
+    qdot = np.array([0.0, 1.5, -1.5, 1.0, 0.0, 0.0])
+    plant.reset(plant.eta, plant.q, plant.nu, qdot, plant.t)  # falling
+    rig.run(1)
+    k.command({"kind": "mode", "mode": "hold"})
+    rig.run(1)
+    assert k.hold_reason == "fault reset" and isinstance(k.joint_path, JointBrake)
+    q_reset, qdot_reset = k.joint_path.q0, k.joint_path.qdot0
+    distance = np.abs(k.joint_path.q - q_reset)
+    assert distance[1] < 0.3  # braked hard: a fall at 1.5 rad/s stops within 0.3 rad
+    rig.peak, reach = 0.0, np.zeros(6)
+    for _ in range(1000):
+        rig.run(1)
+        reach = np.maximum(reach, np.abs(plant.q - q_reset))
+    assert np.all(reach <= distance + 0.04), (reach, distance, qdot_reset)  # + the coupling
+    assert np.abs(plant.q - k.joint_path.q).max() < 0.02 and np.abs(plant.qdot).max() < 0.02
+    assert rig.peak < 0.8
 
 
 def test_posture_commands_and_their_refusals(cfg, model):
@@ -309,14 +373,18 @@ def test_unreachable_target_is_refused_with_the_reason(cfg, model):
     assert k.mode is Mode.TRACK
 
 
-def test_a_move_tracked_too_badly_aborts_into_the_joint_hold(cfg, model):
+@pytest.mark.parametrize("scenario_run", [False, True])
+def test_a_move_tracked_too_badly_aborts_into_the_joint_hold(cfg, model, scenario_run):
+    """... and a scenario run (``exit_when_done``) ends there, failed, rather than hold for
+    ever."""
     bias = {"dq": 0.0}
 
     def mutate(meas, t):
         meas.joints.q[1] += bias["dq"]
         return meas
 
-    rig = Rig(cfg, model, mutate=mutate).run(until=lambda k: k.mode is Mode.HOLD)
+    rig = Rig(cfg, model, mutate=mutate, exit_when_done=scenario_run).run(
+        until=lambda k: k.mode is Mode.HOLD)
     k = rig.tick
     rig.run(5)
     k.command({"kind": "target", "p": (k.ref.p + [0, 0, -0.05]).tolist(),
@@ -326,6 +394,12 @@ def test_a_move_tracked_too_badly_aborts_into_the_joint_hold(cfg, model):
     bias["dq"] = 0.4  # the encoder slips: the tool seems 0.2 m off
     rig.run(until=lambda k: k.mode is Mode.HOLD, limit=50)
     assert k.hold_kind == "joint" and "move_aborted" in _kinds(k) and k.aborted_moves == 1
+    if scenario_run:
+        rig.run(until=lambda k: k.finished, limit=1000)
+        assert k.stop_reason.startswith("move aborted: tool error")
+    else:
+        rig.run(1000)
+        assert k.mode is Mode.HOLD and not k.finished
 
 
 @settings(max_examples=3, deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -163,16 +163,18 @@ def test_scenarios_extend_too(tmp_path):
     assert (s.duration, s.reference.kind, s.reference.radius, s.name) == (7, "circle", 0.05, "top")
 
 
-def test_the_hil_config_is_the_odin_config_with_its_backend_and_joint_watchdog():
+def test_the_hil_config_is_the_odin_config_with_its_backend_joint_watchdog_and_no_spin():
     hil, odin = (json.loads(dumps(load_config(CONFIG / f))) for f in ("odin-hil.yaml", "odin.yaml"))
     assert hil["backend"]["kind"] == "hardware"
     assert hil["backend"]["mavlink"]["url"] == "udpin:127.0.0.1:14550"
     assert hil["loop"]["watchdog"]["joint_timeout_ticks"] == 250
+    assert hil["loop"]["realtime"]["spin_us"] == 0 < odin["loop"]["realtime"]["spin_us"]
     for d in (hil, odin):
         d.pop("source")
         d["backend"].pop("kind")
         d["backend"]["mavlink"].pop("url")
         d["loop"]["watchdog"].pop("joint_timeout_ticks")
+        d["loop"]["realtime"].pop("spin_us")
     assert hil == odin
     assert len((CONFIG / "odin-hil.yaml").read_text().splitlines()) < 40
 

@@ -238,6 +238,33 @@ class JointHold:
         return out
 
 
+class JointBrake:
+    """Stop the joints found at ``q0`` (rad) moving at ``qdot0`` (rad/s) at time ``t0`` (s),
+    each at its constant deceleration ``a`` (rad/s^2, > 0), then hold them where they stopped:
+    ``q = q0 + qdot0 tau - sgn(qdot0) a tau^2 / 2`` until ``tau = |qdot0| / a``, at rest
+    ``qdot0 |qdot0| / (2 a)`` further on. A hold set at ``q0`` instead pulls a moving joint back
+    against its own momentum: a joint falling at 1.6 rad/s ran 0.28 rad past the critically
+    damped PD's stopping distance over the HIL loopback (bench faults, sim-server restart)."""
+
+    end: float = math.inf
+
+    def __init__(self, t0: float, q0: np.ndarray, qdot0: np.ndarray, a: np.ndarray):
+        self.t0 = float(t0)
+        self.q0, self.qdot0 = np.array(q0, float), np.array(qdot0, float)
+        self.a = np.sign(self.qdot0) * np.asarray(a, float)  # signed deceleration
+        self.t_stop = np.abs(self.qdot0) / np.asarray(a, float)
+        self.q = self.q0 + 0.5 * self.qdot0 * self.t_stop  # where each stops
+
+    def sample(self, t: float, out: JointReference) -> JointReference:
+        """The joint reference at time ``t`` (s)."""
+        tau = np.minimum(max(t - self.t0, 0.0), self.t_stop)
+        braking = tau < self.t_stop
+        out.q[:] = self.q0 + (self.qdot0 - 0.5 * self.a * tau) * tau
+        out.qdot[:] = np.where(braking, self.qdot0 - self.a * tau, 0.0)
+        out.qddot[:] = np.where(braking, -self.a, 0.0)
+        return out
+
+
 class Ramp:
     """A jerk-limited ramp ``s`` from 0 to 1 lasting ``duration`` s (ruckig, 1 DOF, the limits
     of :meth:`ToolLimits.lasting`): ``(s, s_dot, s_ddot)`` at a time since its start."""

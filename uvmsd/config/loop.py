@@ -120,6 +120,11 @@ class JointHoldConfig(Section):
         0.02, ge=0, doc="the arm is clear of a singularity when the smallest singular value of "
         "the tool Jacobian's arm columns is above this (m or rad per rad)"
     )
+    brake_share: float = param(
+        0.5, gt=0, le=1, doc="a joint found moving (fault reset, aborted move, arm not clear) "
+        "is braked to rest at the deceleration this share of its torque beyond the model's "
+        "h* gives it (through M*'s diagonal), then held where it stopped"
+    )
 
 
 @section

@@ -234,7 +234,8 @@ class Daemon:
             for s, h in old_handlers.items():
                 signal.signal(s, h)
             self.notifier.close()
-        if ex.error is not None and self.exit_code == 0:
+        if self.exit_code == 0 and (ex.error is not None
+                                    or tick.stop_reason.startswith("move aborted")):
             self.exit_code = 1
         return self.summary(wall)
 

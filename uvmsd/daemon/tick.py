@@ -40,6 +40,7 @@ from ..control.types import StateEstimate, ToolReference
 from ..model import ModelData, UvmsModel
 from ..trajectory import (
     Hold,
+    JointBrake,
     JointHold,
     JointLimits,
     JointMove,
@@ -56,6 +57,7 @@ from .safety import clamp_torque, safe_torque
 REJOIN_M = 0.1  # m: a held vehicle position replaced by a fresh one this far off ...
 REJOIN_RAD = 0.1  # rad: ... or a held attitude: a vehicle reset (the reference re-anchored)
 HOMING_TRIES = 3  # joint moves to a plan's start posture before the plan is given up
+BRAKE_MIN = 1.0  # rad/s^2: the slowest braking of a joint found moving (see _brake)
 MOVING = 0.05  # rad/s: a joint this fast as a plan starts is falling (caught by the joint move)
 
 Plan = Callable[[float, np.ndarray, np.ndarray], Any]
@@ -74,10 +76,11 @@ class DaemonTick:
     """Modes, watchdogs, reference, safety and metrics of the daemon (see the module doc).
 
     ``plan`` is tracked as soon as the inputs are ready (and again on a ``track`` command);
-    ``exit_when_done`` stops the daemon when it ends; ``stop_after`` (s since the first tick)
-    stops it then. ``postures`` (name -> joint angles, rad) are the targets of the ``home``,
-    ``stow`` and ``posture`` commands; ``start_posture`` names where a plan starts (homed there
-    first when the arm is away from it; without a plan, the arm is moved there at start).
+    ``exit_when_done`` stops the daemon when it ends or a move of it is aborted;
+    ``stop_after`` (s since the first tick) stops it then. ``postures`` (name -> joint angles,
+    rad) are the targets of the ``home``, ``stow`` and ``posture`` commands; ``start_posture``
+    names where a plan starts (homed there first when the arm is away from it; without a plan,
+    the arm is moved there at start).
     """
 
     def __init__(
@@ -113,7 +116,7 @@ class DaemonTick:
         self.path: Trajectory = Hold(np.zeros(3), np.eye(3))
         self._plan_origin = np.zeros(3)  # the vehicle position as the plan began (m, NED)
         self.joints = False  # True: the joint-space law is in control
-        self.joint_path: JointHold | JointMove = JointHold(np.zeros(n))
+        self.joint_path: JointHold | JointBrake | JointMove = JointHold(np.zeros(n))
         self.jref = JointReference.zeros(n)
         self._then = ""  # what follows the joint move: "plan" or "hold"
         self._retries = 0  # homing moves aborted in a row: retried from the joint hold
@@ -321,7 +324,8 @@ class DaemonTick:
             why = arm_clear(self.model, data, est.q, 0.5 * self.settings.joint_position_margin,
                             0.5 * self.loop.joint_hold.min_sigma)
             if why:  # a tool hold or move would fight a limit or a singularity
-                self._joint_hold(t, est.q, f"arm not clear: {why}", "joint_hold")
+                self._joint_hold(t, est.q, f"arm not clear: {why}", "joint_hold",
+                                 self._brake(t, est, data))
         if self.joints:
             return self._control_joints(t, est, data)
         return self._control_tool(t, est, data, slow, degraded)
@@ -366,7 +370,8 @@ class DaemonTick:
             self.ee_max = e
         self._drift(est)
         if (e > self.loop.motion.abort_error and self.modes.mode is Mode.TRACK):
-            self._abort(t, est.q, f"tool error {1e3 * e:.0f} mm beyond loop.motion.abort_error")
+            self._abort(t, est, data, f"tool error {1e3 * e:.0f} mm beyond "
+                        "loop.motion.abort_error")
         return True
 
     def _control_joints(self, t: float, est: StateEstimate, data: ModelData) -> bool:
@@ -400,7 +405,7 @@ class DaemonTick:
             self._start_plan(t, est, data)
         elif err > self.loop.motion.abort_joint_error and isinstance(self.joint_path, JointMove):
             j = int(np.argmax(np.abs(jr.q - est.q)))
-            self._abort(t, est.q, f"joint error {err:.2f} rad (joint {j}: {est.q[j]:.2f}, "
+            self._abort(t, est, data, f"joint error {err:.2f} rad (joint {j}: {est.q[j]:.2f}, "
                         f"reference {jr.q[j]:.2f}) beyond loop.motion.abort_joint_error")
         return True
 
@@ -456,7 +461,7 @@ class DaemonTick:
             self._capture_joints = False
             m = self.model
             inside = np.minimum(np.maximum(est.q, m.q_min), m.q_max)
-            self._joint_hold(t, est.q, "fault reset")
+            self._joint_hold(t, est.q, "fault reset", brake=self._brake(t, est, data))
             if np.any(inside != est.q):  # beyond a limit: moved back inside, held there
                 with contextlib.suppress(MotionError):
                     self.joint_path = JointMove(t, est.q, est.qdot, np.zeros(m.n), inside,
@@ -553,10 +558,12 @@ class DaemonTick:
         self.hold_reason = ""
         self.path = Hold(np.array(p, float), np.array(R, float))
 
-    def _joint_hold(self, t: float, q: np.ndarray, reason: str, event: str = "") -> None:
-        """The joint hold at ``q`` (rad), HOLD (from TRACK)."""
+    def _joint_hold(self, t: float, q: np.ndarray, reason: str, event: str = "",
+                    brake: JointBrake | None = None) -> None:
+        """The joint hold at ``q`` (rad), or where ``brake`` stops the joints; HOLD (from
+        TRACK)."""
         self.joints = True
-        self.joint_path = JointHold(np.array(q, float))
+        self.joint_path = brake if brake is not None else JointHold(np.array(q, float))
         self._then = ""
         self.hold_reason = reason
         if event:
@@ -564,7 +571,15 @@ class DaemonTick:
         if self.modes.mode is Mode.TRACK:
             self._go(Mode.HOLD, t, f"joint hold: {reason}")
 
-    def _abort(self, t: float, q: np.ndarray, reason: str) -> None:
+    def _brake(self, t: float, est: StateEstimate, data: ModelData) -> JointBrake:
+        """Brake the joints from ``est`` (``data`` evaluated there; not real-time critical: at
+        a transition): each at ``brake_share`` of the torque the model's ``h*`` leaves it,
+        through ``M*``'s diagonal (Eq. 53), at least ``BRAKE_MIN`` rad/s^2."""
+        budget = np.maximum(self.model.tau_max - np.abs(data.h_star), 0.0)
+        a = self.loop.joint_hold.brake_share * budget / np.diag(data.M_star)
+        return JointBrake(t, est.q, est.qdot, np.maximum(a, BRAKE_MIN))
+
+    def _abort(self, t: float, est: StateEstimate, data: ModelData, reason: str) -> None:
         """A move tracked too badly: stop into the joint hold where the arm is. A homing move
         (a plan waiting for it) is tried again from there once the arm is still, up to
         ``HOMING_TRIES`` times: an arm falling as the daemon takes it over may outrun the
@@ -572,13 +587,16 @@ class DaemonTick:
         self.aborted_moves += 1
         homing = self._then == "plan"
         retry = homing and self._retries < HOMING_TRIES - 1
-        self._joint_hold(t, q, f"move aborted: {reason}", "move_aborted")
+        self._joint_hold(t, est.q, f"move aborted: {reason}", "move_aborted",
+                         self._brake(t, est, data))
+        if self.exit_when_done and not retry:  # a scenario run cannot go on: end it, failed
+            self.request_stop(f"move aborted: {reason}")
         if retry:
             self._retries += 1
             self._then = "retry"
         elif homing:
             self._retries = 0
-            self._refuse_plan(t, q, f"the joint move to {self.start_posture!r} was aborted "
+            self._refuse_plan(t, est.q, f"the joint move to {self.start_posture!r} was aborted "
                               f"{HOMING_TRIES} times: {reason}")
 
     def _joint_start(self, est: StateEstimate) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
