@@ -258,10 +258,10 @@ def test_fault_reset_holds_the_joints_then_tool_hold_then_home(cfg, model):
     stale["on"] = False
     rig.run(5)
     k.command({"kind": "mode", "mode": "hold"})
+    rig.peak = 0.0
     rig.run(1)
     assert k.mode is Mode.HOLD and k.hold_kind == "joint" and k.hold_reason == "fault reset"
     q_stop = k.joint_path.q.copy()  # where the sagging arm is braked to rest
-    rig.peak = 0.0
     rig.run(1000)
     assert np.abs(k.step.estimate.q - q_stop).max() < 0.05
     assert rig.peak < 0.8
@@ -325,12 +325,13 @@ def test_a_fault_reset_brakes_a_falling_arm_within_its_braking_distance(cfg, mod
     plant.reset(plant.eta, plant.q, plant.nu, qdot, plant.t)  # falling
     rig.run(1)
     k.command({"kind": "mode", "mode": "hold"})
+    rig.peak = 0.0  # from the reset's own tick on (the brake's first, its hardest)
     rig.run(1)
     assert k.hold_reason == "fault reset" and isinstance(k.joint_path, JointBrake)
     q_reset, qdot_reset = k.joint_path.q0, k.joint_path.qdot0
     distance = np.abs(k.joint_path.q - q_reset)
     assert distance[1] < 0.3  # braked hard: a fall at 1.5 rad/s stops within 0.3 rad
-    rig.peak, reach = 0.0, np.zeros(6)
+    reach = np.zeros(6)
     for _ in range(1000):
         rig.run(1)
         reach = np.maximum(reach, np.abs(plant.q - q_reset))

@@ -57,7 +57,8 @@ from .safety import clamp_torque, safe_torque
 REJOIN_M = 0.1  # m: a held vehicle position replaced by a fresh one this far off ...
 REJOIN_RAD = 0.1  # rad: ... or a held attitude: a vehicle reset (the reference re-anchored)
 HOMING_TRIES = 3  # joint moves to a plan's start posture before the plan is given up
-BRAKE_MIN = 1.0  # rad/s^2: the slowest braking of a joint found moving (see _brake)
+BRAKE_MIN = 1.0  # rad/s^2: the slowest braking of a joint found moving (see _brake) ...
+BRAKE_MAX = 20.0  # ... and the hardest: a light joint stopped within a tick or two only jerks
 MOVING = 0.05  # rad/s: a joint this fast as a plan starts is falling (caught by the joint move)
 
 Plan = Callable[[float, np.ndarray, np.ndarray], Any]
@@ -574,9 +575,17 @@ class DaemonTick:
     def _brake(self, t: float, est: StateEstimate, data: ModelData) -> JointBrake:
         """Brake the joints from ``est`` (``data`` evaluated there; not real-time critical: at
         a transition): each at ``brake_share`` of the torque the model's ``h*`` leaves it,
-        through ``M*``'s diagonal (Eq. 53), at least ``BRAKE_MIN`` rad/s^2."""
-        budget = np.maximum(self.model.tau_max - np.abs(data.h_star), 0.0)
-        a = self.loop.joint_hold.brake_share * budget / np.diag(data.M_star)
+        through ``M*``'s diagonal (Eq. 53), within ``BRAKE_MIN``..``BRAKE_MAX`` rad/s^2, then
+        all scaled down together until ``M*`` times the decelerations of all the moving
+        joints at once (the coupling: a light elbow stopped hard pulls on the shoulder) stays
+        within those shares."""
+        budget = self.loop.joint_hold.brake_share * np.maximum(
+            self.model.tau_max - np.abs(data.h_star), 0.0)
+        a = np.clip(budget / np.diag(data.M_star), BRAKE_MIN, BRAKE_MAX)
+        demand = np.abs(data.M_star @ (np.sign(est.qdot) * a))
+        over = demand > budget
+        if over.any():
+            a *= float(np.min(budget[over] / demand[over]))
         return JointBrake(t, est.q, est.qdot, np.maximum(a, BRAKE_MIN))
 
     def _abort(self, t: float, est: StateEstimate, data: ModelData, reason: str) -> None:
