@@ -5,9 +5,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import pkgutil
 import signal
 import sys
+import threading
+from collections.abc import Callable
 
 from . import commands
 from .commands import DEFAULT_CONFIG  # noqa: F401  (re-exported for tests and tools)
@@ -44,11 +47,32 @@ def main(argv: list[str] | None = None) -> int:
     ``uvmsd: <reason>``; a bad argument is argparse's usage error (exit 2); Ctrl-C before the
     command handles signals itself exits 130."""
     try:
-        args = _parser().parse_args(argv)
+        parser = _importing(_parser)
+        args = parser.parse_args(argv)
         return _run(args)
     except KeyboardInterrupt:  # Ctrl-C before a command's own handler (e.g. while starting)
         print("uvmsd: interrupted", file=sys.stderr)
         return 128 + signal.SIGINT
+
+
+def _importing(build: Callable[[], argparse.ArgumentParser]) -> argparse.ArgumentParser:
+    """``build()`` (which imports every command and with them the native modules) with Ctrl-C
+    ending the process at once: a KeyboardInterrupt raised inside a native module's import
+    leaves it half-initialised, and the interpreter's exit then crashed (SIGSEGV, once in a CI
+    run of tests/test_stop_group.py). Nothing is open yet, so nothing is lost."""
+    if threading.current_thread() is not threading.main_thread():
+        return build()
+    previous = signal.signal(signal.SIGINT, _interrupted_while_importing)
+    try:
+        return build()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _interrupted_while_importing(signum: int, frame: object) -> None:
+    sys.stderr.write("uvmsd: interrupted\n")
+    sys.stderr.flush()
+    os._exit(128 + signal.SIGINT)
 
 
 def _run(args: argparse.Namespace) -> int:
