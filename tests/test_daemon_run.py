@@ -57,6 +57,20 @@ def test_daemon_runs_a_mission_in_real_time_and_summarises(cfg):
     assert gc.isenabled()  # thawed for the caller
 
 
+def test_a_scenario_run_whose_move_is_aborted_ends_failed(cfg):
+    """`uvmsd run --scenario` ends when its move is aborted (here by an abort bound of 0.1 mm,
+    which the first ticks of tracking pass), exit code 1 with the reason, instead of holding
+    the arm for ever."""
+    motion = dataclasses.replace(cfg.loop.motion, abort_error=1e-4)
+    tight = dataclasses.replace(cfg, loop=dataclasses.replace(cfg.loop, motion=motion))
+    d = Daemon(tight, RunOptions(scenario="reach", telemetry=False, signals=False))
+    t0 = time.monotonic()
+    s = d.run()
+    assert s["stop_reason"].startswith("move aborted: tool error"), s["stop_reason"]
+    assert s["exit_code"] == 1 and s["error"] == "" and s["faults"] == 0
+    assert time.monotonic() - t0 < 8.0  # well before the scenario's 8 s would have ended
+
+
 def test_control_thread_error_still_writes_the_safe_action(cfg):
     """The abort path writes the configured safe action exactly: with ``damping``, ``-K qdot``
     (clipped) at the last measured ``qdot``, which the last reads before the failure set to
