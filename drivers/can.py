@@ -386,6 +386,7 @@ def open_bus(bus_cfg: Any, connect_timeout_s: float = 2.0) -> can.BusABC:
 _POLL_S = 0.02  # s a receive thread blocks in recv: how soon it notices a stop
 _SPIN_CPU = 0.1  # an empty recv that kept its thread this busy (CPU / wall time) was a spin ...
 _SPINS = 3  # ... and this many in a row mean the socketcand server closed the connection
+_BURST_MAX = 64  # frames handled before on_burst at most: a flood does not defer it for ever
 
 
 class BusLink:
@@ -505,14 +506,18 @@ class BusLink:
                 return
             if msg is not None:
                 spins = 0
-                while msg is not None:
+                for k in range(1, _BURST_MAX + 1):
                     self._handle(self._on_frame, msg)
+                    if k == _BURST_MAX:
+                        break  # the rest on the next pass
                     try:
                         msg = bus.recv(0.0)  # the rest of the burst, already here
                     except Exception as e:  # noqa: BLE001 - as above
                         if not stop.is_set():
                             self._fail(bus, e)
                         return
+                    if msg is None:
+                        break
                 if self._on_burst is not None:
                     self._handle(self._on_burst)
                 continue

@@ -18,12 +18,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drivers.can import (
+    _BURST_MAX,
     ENTER_ACK_S,
     ENTER_MOTOR_MODE,
     ENTER_RETRY_S,
     EXIT_MOTOR_MODE,
     MOTOR_MODE_LOST_S,
     SPECIAL_FRAMES,
+    BusLink,
     CanJoints,
     JointRanges,
     _socketcand_connect,
@@ -158,6 +160,29 @@ def test_cantools_decodes_the_codec_and_the_reverse(i, raws, p_raw):
 
 
 # ---------------------------------------------------------------------------------- driver
+
+
+def test_a_burst_of_frames_is_handled_whole_then_on_burst_even_under_a_flood():
+    """Frames that arrived together are handled one by one, then ``on_burst`` once (the
+    sim-server's nodes answer there in one write); a flood longer than ``_BURST_MAX`` still
+    gets ``on_burst`` every ``_BURST_MAX`` frames, and no frame is lost."""
+    channel = "burst-test"
+    sender = can.Bus(interface="virtual", channel=channel)
+    receiver = can.Bus(interface="virtual", channel=channel)
+    seen, bursts = [], []
+    link = BusLink("burst", None, lambda m: seen.append(m.arbitration_id), bus=receiver,
+                   on_burst=lambda: bursts.append(len(seen)))
+    try:
+        n = 2 * _BURST_MAX + 10
+        for i in range(n):
+            sender.send(can.Message(arbitration_id=i, is_extended_id=False, data=b"x"))
+        assert wait_for(lambda: len(seen) == n and bursts and bursts[-1] == n, 5.0)
+        assert seen == list(range(n))
+        assert all(b - a <= _BURST_MAX for a, b in zip([0, *bursts], bursts, strict=False))
+    finally:
+        link.close()
+        receiver.shutdown()
+        sender.shutdown()
 
 
 def _virtual_cfg(channel: str):
