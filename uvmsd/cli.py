@@ -10,7 +10,6 @@ import pkgutil
 import signal
 import sys
 import threading
-from collections.abc import Callable
 
 from . import commands
 from .commands import DEFAULT_CONFIG  # noqa: F401  (re-exported for tests and tools)
@@ -47,24 +46,23 @@ def main(argv: list[str] | None = None) -> int:
     ``uvmsd: <reason>``; a bad argument is argparse's usage error (exit 2); Ctrl-C before the
     command handles signals itself exits 130."""
     try:
-        parser = _importing(_parser)
-        args = parser.parse_args(argv)
+        args = _parser_uninterrupted().parse_args(argv)
         return _run(args)
     except KeyboardInterrupt:  # Ctrl-C before a command's own handler (e.g. while starting)
         print("uvmsd: interrupted", file=sys.stderr)
         return 128 + signal.SIGINT
 
 
-def _importing(build: Callable[[], argparse.ArgumentParser]) -> argparse.ArgumentParser:
-    """``build()`` (which imports every command and with them the native modules) with Ctrl-C
-    ending the process at once: a KeyboardInterrupt raised inside a native module's import
+def _parser_uninterrupted() -> argparse.ArgumentParser:
+    """:func:`_parser` (which imports every command and with them the native modules) with
+    Ctrl-C ending the process at once: a KeyboardInterrupt raised inside a native module's import
     leaves it half-initialised, and the interpreter's exit then crashed (SIGSEGV, once in a CI
     run of tests/test_stop_group.py). Nothing is open yet, so nothing is lost."""
     if threading.current_thread() is not threading.main_thread():
-        return build()
+        return _parser()
     previous = signal.signal(signal.SIGINT, _interrupted_while_importing)
     try:
-        return build()
+        return _parser()
     finally:
         signal.signal(signal.SIGINT, previous)
 
