@@ -49,4 +49,7 @@ def test_retargeting_through_the_daemon_is_continuous_without_fault(tmp_path: Pa
     assert r["acceleration_step_ratio"] <= 1.0 + 1e-4, r  # measured 1.0000002
     assert r["velocity_step_ratio"] <= math.sqrt(2.0), r  # measured 1.008
     assert r["angular_velocity_step_ratio"] <= math.sqrt(2.0), r  # measured 0.99
+    # the angular acceleration of R_d itself (measured 0.94 over 30 s; 1.007-1.015 when ruckig
+    # got the angular limits for phi unchanged)
+    assert r["angular_acceleration_step_ratio"] <= 1.0 + 1e-3, r
     assert r["peak_torque_ratio"] < 0.8, r  # measured 0.36-0.48

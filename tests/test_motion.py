@@ -25,12 +25,15 @@ from uvmsd.daemon.mission import Passes, load_mission, move_to
 from uvmsd.model import build_model
 from uvmsd.trajectory import (
     JointBrake,
+    JointHold,
     JointLimits,
     JointMove,
     JointReference,
     ToolLimits,
     ToolMove,
+    _left_jacobian,
     at_rest,
+    rotation_limits,
 )
 
 DT = 0.002
@@ -76,6 +79,66 @@ def test_tool_move_is_consistent_and_within_its_limits(cfg):
     assert np.allclose(s["v"][-1], 0.0) and np.allclose(s["w"][-1], 0.0)
 
 
+def _path(phi, v, a, j):
+    """``t -> (phi(t), phi_dot(t))``, a cubic with the derivatives ``v``, ``a``, ``j`` at 0."""
+    return lambda t: (phi + v * t + a * t * t / 2 + j * t**3 / 6, v + a * t + j * t * t / 2)
+
+
+def _w(path, t):
+    """``w = J_l(phi) phi_dot`` on ``path`` at ``t``."""
+    phi, dphi = path(t)
+    return _left_jacobian(phi, dphi)[0] @ dphi
+
+
+@pytest.mark.parametrize("theta", [0.0, 3e-3, 9.9e-3, 1.01e-2, 0.3, 1.0, 2.0, 3.0])
+def test_the_left_jacobian_rate_is_the_derivative_and_the_rotation_bounds_hold(theta):
+    """``w = J_l(phi) phi_dot`` is the angular velocity of ``exp(phi(t))``; its derivative is
+    ``J_l phi_ddot + (dJ_l/dt) phi_dot`` (both branches: series below |phi| = 0.01, closed form
+    above); and the extra terms of ``alpha`` and ``d alpha/dt`` stay within the module doc's
+    bounds, which :func:`rotation_limits` subtracts from the limits ruckig gets."""
+    rng = np.random.default_rng(int(theta * 1e4))
+    worst_a = worst_j = 0.0
+    for _ in range(200):
+        phi = rng.normal(size=3)
+        phi *= theta / np.linalg.norm(phi)
+        v, a, j = rng.normal(size=(3, 3)) * 10.0 ** rng.uniform(-1, 0.5, (3, 1))
+        f = _path(phi, v, a, j)
+        h = 1e-4
+        R = [so3_exp(f(t)[0]) for t in (-h, 0.0, h)]
+        w_fd = so3_log(R[2] @ R[0].T) / (2 * h)
+        Jl, Jdot_v = _left_jacobian(phi, v)
+        assert np.allclose(Jl @ v, w_fd, rtol=0, atol=1e-6 * (1 + np.linalg.norm(v)))
+        alpha = Jl @ a + Jdot_v
+        alpha_fd = (_w(f, h) - _w(f, -h)) / (2 * h)
+        assert np.allclose(alpha, alpha_fd, rtol=0, atol=1e-5 * (1 + np.linalg.norm(v))**2)
+        # the extra terms (the path's own jerk removed) against their bounds
+        g = _path(phi, v, a, np.zeros(3))
+        extra_j = (_w(g, h) - 2 * _w(g, 0.0) + _w(g, -h)) / h**2
+        nv, na = np.linalg.norm(v), np.linalg.norm(a)
+        if nv > 1e-9:
+            worst_a = max(worst_a, np.linalg.norm(Jdot_v) / (nv * nv * max(theta, 1e-12) / 6))
+        worst_j = max(worst_j, np.linalg.norm(extra_j)
+                      / (nv * na * (1 + theta) / 2 + nv**3 * theta / 6 + 1e-12))
+        # |J_l| <= 1: the speed of phi bounds w's
+        assert np.linalg.svd(Jl, compute_uv=False).max() <= 1.0 + 1e-12
+    # measured: up to 0.995 (the alpha bound is sharp at small angles) and 0.79
+    assert worst_a <= 1.0 + 1e-6 and worst_j <= 1.0
+
+
+def test_rotation_limits_leave_room_for_the_coupling_and_keep_half(cfg):
+    L = ToolLimits.of(cfg.loop.motion)
+    # even at phi = 0 the angular jerk has the term (phi_dot x phi_ddot) / 2
+    v, a, j = rotation_limits(L, 0.0)
+    assert (v, a) == (L.angular_speed, L.angular_acceleration) and j < L.angular_jerk
+    for theta in (0.0, 0.3, 1.0, 3.0):
+        v, a, j = rotation_limits(L, theta)
+        assert a + v * v * theta / 6 == pytest.approx(L.angular_acceleration)
+        assert j + v * a * (1 + theta) / 2 + v**3 * theta / 6 == pytest.approx(L.angular_jerk)
+    fast = dataclasses.replace(L, angular_speed=8.0)
+    v, a, j = rotation_limits(fast, 2.0)
+    assert v < 8.0 and a >= 0.5 * L.angular_acceleration and j >= 0.5 * L.angular_jerk
+
+
 def test_a_move_lasts_at_least_its_minimum_duration(cfg):
     move = ToolMove(0.0, at_rest(np.zeros(3), np.eye(3)), [0.01, 0, 0], np.eye(3),
                     cfg.loop.motion, minimum_duration=3.0)
@@ -92,7 +155,7 @@ def test_retargeting_on_random_targets_is_continuous(seed):
     rng = np.random.default_rng(seed)
     path = move_to(0.0, at_rest(np.zeros(3), np.eye(3)), rng.uniform(-0.2, 0.2, 3),
                    so3_exp(rng.uniform(-0.3, 0.3, 3)), L)
-    ref, t, prev = ToolReference(), 0.0, None
+    ref, t, prev, R_prev = ToolReference(), 0.0, None, None
     for k in range(1, 21):
         while t < 0.5 * k - 1e-9:
             path.sample(t, ref)
@@ -101,12 +164,17 @@ def test_retargeting_on_random_targets_is_continuous(seed):
                 dv = np.linalg.norm(state[:3] - prev[:3])
                 da = np.linalg.norm(state[3:6] - prev[3:6])
                 dw = np.linalg.norm(state[6:9] - prev[6:9])
+                dalpha = np.linalg.norm(state[9:] - prev[9:])
                 # continuous: bounded by the acceleration (while a re-target brakes an axis
                 # that got a smaller share of the limit, the norm may reach sqrt(2) x the limit)
                 assert dv <= L.acceleration * DT * 1.42
                 assert da <= L.jerk * DT * 1.01 + 1e-12
                 assert dw <= L.angular_acceleration * DT * 1.42
-            prev = state
+                # the angular acceleration of R(t) itself, across re-targets too
+                assert dalpha <= L.angular_jerk * DT * 1.01 + 1e-12
+                w_mid = so3_log(ref.R @ R_prev.T) / DT
+                assert np.allclose(w_mid, 0.5 * (state[6:9] + prev[6:9]), rtol=0, atol=2e-5)
+            prev, R_prev = state, np.array(ref.R)
             t += DT
         start = path.sample(t, ToolReference())
         path = move_to(t, start, rng.uniform(-0.2, 0.2, 3), so3_exp(rng.uniform(-0.3, 0.3, 3)),
@@ -303,6 +371,46 @@ def test_joint_brake_reference_is_consistent_and_stops_where_it_says():
     assert np.allclose(brake.q, end.q)
 
 
+def test_the_brake_asks_no_joint_for_more_than_its_share_and_no_more_than_the_cap(cfg, model):
+    """Over random postures and velocities (every joint moving): each deceleration within
+    BRAKE_MIN..BRAKE_MAX, and ``M*`` times all of them at once (Eq. 53: the torque the brake
+    asks of each joint beyond ``h*``) within ``brake_share`` of the spare torque wherever no
+    deceleration sits at the BRAKE_MIN floor. Either limit alone passes the fall test above."""
+    from types import SimpleNamespace
+
+    from uvmsd.model.dynamics import ModelData, configuration, evaluate
+
+    BRAKE_MIN, BRAKE_MAX = 1.0, 20.0  # rad/s^2, as documented (docs/motion.md)  # noqa: N806
+
+    tick = Rig(cfg, model).tick
+    data = ModelData(model)
+    rng = np.random.default_rng(7)
+    share = cfg.loop.joint_hold.brake_share
+    capped = coupled = checked = 0
+    for _ in range(300):
+        q = rng.uniform(model.q_min, model.q_max)
+        qdot = rng.uniform(-2.0, 2.0, model.n)
+        eta = np.concatenate((rng.normal(0, 0.5, 3), rng.uniform(-0.4, 0.4, 3)))
+        mu = np.concatenate((rng.normal(0, 0.2, 6), qdot))
+        evaluate(model, data, configuration(eta, q), mu)
+        budget = share * np.maximum(model.tau_max - np.abs(data.h_star), 0.0)
+        diagonal = budget / np.diag(data.M_star)
+        brake = tick._brake(0.0, SimpleNamespace(q=q, qdot=qdot), data)
+        a = np.abs(brake.a)
+        assert np.all(a >= BRAKE_MIN * (1 - 1e-12)) and np.all(a <= BRAKE_MAX * (1 + 1e-12))
+        capped += bool(np.any(diagonal > BRAKE_MAX))
+        demand = np.abs(data.M_star @ brake.a)
+        if np.all(a > BRAKE_MIN * (1 + 1e-9)):
+            checked += 1
+            coupled += bool(np.any(data.M_star.diagonal() * np.minimum(diagonal, BRAKE_MAX)
+                                   + np.abs(data.M_star - np.diag(data.M_star.diagonal()))
+                                   @ np.minimum(diagonal, BRAKE_MAX) > budget))
+            assert np.all(demand <= budget * (1 + 1e-9)), (demand / budget, a)
+    # measured: the cap binds in 300 of 300 states (a light wrist), the coupling would push a
+    # joint past its share in 194, the floor leaves all 300 checked
+    assert capped > 100 and coupled > 65 and checked > 100, (capped, coupled, checked)
+
+
 def test_a_fault_reset_brakes_a_falling_arm_within_its_braking_distance(cfg, model):
     """A reset that finds joints moving fast (the arm falling while the nodes were limp)
     brakes them to rest at the deceleration of ``brake_share`` of their spare torque and
@@ -440,7 +548,7 @@ def test_torque_clamped_on_the_joint_paths_whatever_the_inputs(values, path):
         if path == "joint_move":
             rig.tick.command({"kind": "mode", "mode": "stow"})
         else:
-            rig.tick._joint_hold(rig.t, rig.tick.step.estimate.q, "test")
+            rig.tick._joint_hold(rig.t, JointHold(np.array(rig.tick.step.estimate.q)), "test")
         rig.run(2)
     bad = np.array(values)
     rig.mutate = lambda meas, t: _with(meas, bad)

@@ -10,6 +10,7 @@ import json
 import os
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -105,3 +106,19 @@ def test_ctrl_c_while_the_daemon_is_still_starting_is_quiet():
     interrupted = err.strip().endswith("uvmsd: interrupted")
     assert (proc.returncode in (130, -signal.SIGINT) and interrupted) \
         or proc.returncode == 0, (proc.returncode, err)
+
+
+def test_ctrl_c_while_the_commands_are_imported_ends_the_process_at_once():
+    """The guard itself, deterministically: a SIGINT that lands while ``_parser`` imports the
+    commands (and with them the native modules) ends the process with the one line and 130,
+    never a KeyboardInterrupt raised inside an import (the SIGSEGV at exit seen once in CI)."""
+    code = ("import os, signal, time\n"
+            "import uvmsd.cli as cli\n"
+            "def importing():\n"
+            "    os.kill(os.getpid(), signal.SIGINT)\n"
+            "    time.sleep(10)\n"
+            "cli._parser = importing\n"
+            "cli._parser_uninterrupted()\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                       cwd=Path(__file__).resolve().parents[1])
+    assert r.returncode == 130 and r.stderr == "uvmsd: interrupted\n", (r.returncode, r.stderr)

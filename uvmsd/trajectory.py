@@ -9,9 +9,19 @@ starts a new trajectory from the state the old one has at that time, so velocity
 acceleration never jump and the jerk stays within its limit.
 
 Orientation is planned as a rotation vector ``phi`` (NED axes) with ``R(t) = exp(phi) R_0``;
-the angular velocity is ``w = J_l(phi) phi_dot`` (the SO(3) left Jacobian), exact at the start
-and along a straight rotation (from rest, with ruckig's phase synchronization), and
-``alpha = J_l(phi) phi_ddot`` (the ``dJ_l/dt`` term, second order in the rotation, neglected).
+the angular velocity is ``w = J_l(phi) phi_dot`` (the SO(3) left Jacobian) and the angular
+acceleration ``alpha = J_l phi_ddot + (dJ_l/dt) phi_dot``, both exact, so a re-target that starts
+from ``(w, alpha)`` at ``phi = 0`` (where ``J_l = I`` and ``(dJ_l/dt) phi_dot = 0``) continues
+them without a step. ``|J_l| <= 1``, so ``|w| <= |phi_dot|``; the rest of ``alpha`` and of its
+rate is bounded by (numerically checked in tests/test_motion.py over ``|phi| <= 3``)
+
+    |(dJ_l/dt) phi_dot| <= |phi_dot|^2 theta / 6,
+    |2 (dJ_l/dt) phi_ddot + (d2J_l/dt2) phi_dot| <= |phi_dot| |phi_ddot| (1 + theta) / 2
+                                                    + |phi_dot|^3 theta / 6
+
+with ``theta`` the largest ``|phi|`` of the move, and ruckig is given the angular acceleration
+and jerk limits less those terms (:func:`rotation_limits`), so ``alpha`` and ``d alpha/dt`` stay
+within ``loop.motion``'s limits, not only ``phi``'s derivatives.
 """
 
 from __future__ import annotations
@@ -29,6 +39,7 @@ from .control.types import ToolReference
 
 _OK = (Result.Working, Result.Finished)
 _FLOOR = 0.25  # per-axis share of a limit, at least: an axis off the move's line may brake
+_REPLANS = 4  # plans of a tool move at most, each for the angle the last one reached
 _GENERATORS: dict[int, Ruckig] = {}
 
 
@@ -121,14 +132,42 @@ class ToolLimits:
                           1.875 * a / T, 5.78 * a / T**2, 60.0 * a / T**3)
 
 
-def _left_jacobian(phi: np.ndarray) -> np.ndarray:
-    """``J_l(phi)`` of SO(3): ``d/dt exp(phi) = [J_l(phi) phi_dot]x exp(phi)``."""
-    theta = math.sqrt(float(phi @ phi))
+def _left_jacobian(phi: np.ndarray, dphi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``J_l(phi)`` of SO(3) (``d/dt exp(phi) = [J_l(phi) phi_dot]x exp(phi)``) and
+    ``(dJ_l/dt) phi_dot`` for ``phi_dot = dphi``. With ``J_l = I + a K + b K^2`` (``K = [phi]x``,
+    ``a = (1 - cos t) / t^2``, ``b = (t - sin t) / t^3``, ``t = |phi|``) and ``[dphi]x dphi = 0``:
+    ``(dJ_l/dt) dphi = (phi . dphi) (a' K dphi + b' K^2 dphi) / t + b [dphi]x K dphi``."""
+    theta2 = float(phi @ phi)
     K = np.array([[0.0, -phi[2], phi[1]], [phi[2], 0.0, -phi[0]], [-phi[1], phi[0], 0.0]])
-    if theta < 1e-6:
-        return np.eye(3) + 0.5 * K
-    return (np.eye(3) + (1.0 - math.cos(theta)) / theta**2 * K
-            + (theta - math.sin(theta)) / theta**3 * (K @ K))
+    if theta2 < 1e-4:  # the series: the closed forms cancel catastrophically near 0
+        a = 0.5 - theta2 / 24.0 + theta2 * theta2 / 720.0
+        b = 1.0 / 6.0 - theta2 / 120.0 + theta2 * theta2 / 5040.0
+        a1 = -1.0 / 12.0 + theta2 / 180.0 - theta2 * theta2 / 6720.0
+        b1 = -1.0 / 60.0 + theta2 / 1260.0 - theta2 * theta2 / 60480.0
+    else:
+        t = math.sqrt(theta2)
+        c, s = math.cos(t), math.sin(t)
+        a, b = (1.0 - c) / theta2, (t - s) / (theta2 * t)
+        a1 = (t * s - 2.0 * (1.0 - c)) / (theta2 * theta2)  # a'(t) / t
+        b1 = ((1.0 - c) * t - 3.0 * (t - s)) / (theta2 * theta2 * t)  # b'(t) / t
+    Kd = K @ dphi
+    KKd = K @ Kd
+    Jdot_dphi = float(phi @ dphi) * (a1 * Kd + b1 * KKd) + b * np.cross(dphi, Kd)
+    return np.eye(3) + a * K + b * (K @ K), Jdot_dphi
+
+
+def rotation_limits(L: ToolLimits, theta: float) -> tuple[float, float, float]:
+    """The angular speed, acceleration and jerk limits of ``phi`` that keep ``w``, ``alpha`` and
+    ``d alpha/dt`` within ``L``'s for rotations up to ``theta`` rad (module doc's bounds); the
+    speed is halved until the acceleration and jerk keep at least half of theirs."""
+    speed = L.angular_speed
+    while True:
+        acceleration = L.angular_acceleration - speed * speed * theta / 6.0
+        jerk = (L.angular_jerk - speed * acceleration * 0.5 * (1.0 + theta)
+                - speed**3 * theta / 6.0)
+        if acceleration >= 0.5 * L.angular_acceleration and jerk >= 0.5 * L.angular_jerk:
+            return speed, acceleration, jerk
+        speed *= 0.5
 
 
 class ToolMove:
@@ -150,16 +189,25 @@ class ToolMove:
         cp = shares(self.p1 - start.p, np.abs(start.v) / L.speed, np.abs(start.a) / L.acceleration)
         cr = shares(phi1, np.abs(start.w) / L.angular_speed,
                     np.abs(start.alpha) / L.angular_acceleration)
-        self.profile = plan(
-            np.concatenate((start.p, np.zeros(3))),
-            np.concatenate((start.v, start.w)),
-            np.concatenate((start.a, start.alpha)),
-            np.concatenate((self.p1, phi1)),
-            np.concatenate((L.speed * cp, L.angular_speed * cr)),
-            np.concatenate((L.acceleration * cp, L.angular_acceleration * cr)),
-            np.concatenate((L.jerk * cp, L.angular_jerk * cr)),
-            minimum_duration,
-        )
+        # the rotation's limits depend on how far it turns, known once planned: plan for the
+        # target's angle, then again for the largest the profile reaches while it passes it
+        theta = float(np.linalg.norm(phi1))
+        for _ in range(_REPLANS):
+            speed, acceleration, jerk = rotation_limits(L, theta)
+            self.profile = plan(
+                np.concatenate((start.p, np.zeros(3))),
+                np.concatenate((start.v, start.w)),
+                np.concatenate((start.a, start.alpha)),
+                np.concatenate((self.p1, phi1)),
+                np.concatenate((L.speed * cp, speed * cr)),
+                np.concatenate((L.acceleration * cp, acceleration * cr)),
+                np.concatenate((L.jerk * cp, jerk * cr)),
+                minimum_duration,
+            )
+            reached = math.hypot(*(max(-b.min, b.max) for b in self.profile.position_extrema[3:]))
+            if reached <= theta * (1.0 + 1e-9):  # == |phi1| for a move that does not overshoot
+                break
+            theta = 1.05 * reached
         self.duration = float(self.profile.duration)
         self.end = self.t0 + self.duration
 
@@ -169,11 +217,11 @@ class ToolMove:
         out.p[:] = x[:3]
         out.v[:] = dx[:3]
         out.a[:] = ddx[:3]
-        phi = np.array(x[3:])
-        Jl = _left_jacobian(phi)
+        phi, dphi = np.array(x[3:]), np.array(dx[3:])
+        Jl, Jdot_dphi = _left_jacobian(phi, dphi)
         out.R[:] = so3_exp(phi) @ self.R0
-        out.w[:] = Jl @ dx[3:]
-        out.alpha[:] = Jl @ ddx[3:]
+        out.w[:] = Jl @ dphi
+        out.alpha[:] = Jl @ ddx[3:] + Jdot_dphi
         return out
 
 

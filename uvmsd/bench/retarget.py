@@ -24,12 +24,12 @@ Hermite-Genocchi formula ``k! p[t_i..t_i+k]`` is an average of ``p^(k)`` over ``
 the velocity step between two ticks over their spacing (``2 p[3 ticks]``) and the acceleration
 step over its spacing (``6 p[4 ticks]``) never exceed the peak acceleration and jerk of the
 reference, and reach them when those last 3-4 ticks. The angular velocity is
-``log(R_k R_k-1^T) / dt`` (the midpoint value to O(dt^2 |w| |alpha|)), differenced the same way;
-the angular limits bound the rotation vector ``phi`` of each move (``w = J_l(phi) phi_dot``), so
-``w``'s derivatives may pass them by terms of order ``|phi_dot| |phi_ddot|``: reported, the
-acceleration step not judged. The measured tool pose is not differenced: it moves with the
-vehicle estimate, which steps at each vehicle update (10 Hz on the sim, up to ~10 mm and
-0.03 rad); its error to the reference is reported (RMS, max).
+``log(R_k R_k-1^T) / dt`` (the midpoint value to O(dt^2 |w| |alpha|)), differenced the same way
+and judged the same way (:mod:`uvmsd.trajectory` plans the rotation vector within limits that
+leave room for its coupling to ``w``, so ``w``'s derivatives stay within the angular limits,
+up to ``ANGULAR_RATIO_TOL`` for the midpoint approximation). The measured tool pose is not
+differenced: it moves with the vehicle estimate, which steps at each vehicle update (10 Hz on
+the sim, up to ~10 mm and 0.03 rad); its error to the reference is reported (RMS, max).
 """
 
 from __future__ import annotations
@@ -65,6 +65,7 @@ HOLD_TIMEOUT_S = 120.0  # s for the joint move home and the settle into the tool
 DONE_TIMEOUT_S = 60.0  # s for the last move to end
 STOP_TIMEOUT_S = 60.0  # s for the stop ramp and the record's close
 RATIO_TOL = 1e-4  # float error of ruckig's profile and of the differences (measured 1e-7)
+ANGULAR_RATIO_TOL = 1e-3  # and of the angular rates' midpoint values (measured ratio 0.94)
 
 
 # ---------------------------------------------------------------------------------- daemon
@@ -375,7 +376,9 @@ def run(seconds: float = 30.0, interval: float = 0.5, seed: int = 0, frame: str 
                                    figures.get("angular_velocity_step_ratio", math.inf))
         <= math.sqrt(2.0),
         "acceleration_steps_within_jerk_limit":
-            figures.get("acceleration_step_ratio", math.inf) <= 1.0 + RATIO_TOL,
+            figures.get("acceleration_step_ratio", math.inf) <= 1.0 + RATIO_TOL
+            and figures.get("angular_acceleration_step_ratio", math.inf)
+            <= 1.0 + ANGULAR_RATIO_TOL,
         "exit_0": code == 0 and not result["traceback"],
     }
     return result

@@ -325,8 +325,8 @@ class DaemonTick:
             why = arm_clear(self.model, data, est.q, 0.5 * self.settings.joint_position_margin,
                             0.5 * self.loop.joint_hold.min_sigma)
             if why:  # a tool hold or move would fight a limit or a singularity
-                self._joint_hold(t, est.q, f"arm not clear: {why}", "joint_hold",
-                                 self._brake(t, est, data))
+                self._joint_hold(t, self._brake(t, est, data), f"arm not clear: {why}",
+                                 "joint_hold")
         if self.joints:
             return self._control_joints(t, est, data)
         return self._control_tool(t, est, data, slow, degraded)
@@ -446,7 +446,7 @@ class DaemonTick:
         why = arm_clear(self.model, data, est.q, self.settings.joint_position_margin,
                         self.loop.joint_hold.min_sigma)
         if why:
-            self._joint_hold(t, self._joint_start(est)[0], why)
+            self._joint_hold(t, JointHold(self._joint_start(est)[0].copy()), why)
         else:
             self._tool_hold(data.p_e, data.R_e)
         if self.modes.mode is not Mode.HOLD:
@@ -462,7 +462,7 @@ class DaemonTick:
             self._capture_joints = False
             m = self.model
             inside = np.minimum(np.maximum(est.q, m.q_min), m.q_max)
-            self._joint_hold(t, est.q, "fault reset", brake=self._brake(t, est, data))
+            self._joint_hold(t, self._brake(t, est, data), "fault reset")
             if np.any(inside != est.q):  # beyond a limit: moved back inside, held there
                 with contextlib.suppress(MotionError):
                     self.joint_path = JointMove(t, est.q, est.qdot, np.zeros(m.n), inside,
@@ -559,16 +559,17 @@ class DaemonTick:
         self.hold_reason = ""
         self.path = Hold(np.array(p, float), np.array(R, float))
 
-    def _joint_hold(self, t: float, q: np.ndarray, reason: str, event: str = "",
-                    brake: JointBrake | None = None) -> None:
-        """The joint hold at ``q`` (rad), or where ``brake`` stops the joints; HOLD (from
-        TRACK)."""
+    def _joint_hold(self, t: float, hold: JointHold | JointBrake, reason: str,
+                    event: str = "") -> None:
+        """The joint hold on ``hold`` (a fixed posture, or a brake to rest from where the
+        joints are at ``t``); HOLD (from TRACK). ``event`` names the event to emit, if any."""
         self.joints = True
-        self.joint_path = brake if brake is not None else JointHold(np.array(q, float))
+        self.joint_path = hold
         self._then = ""
         self.hold_reason = reason
         if event:
-            self.events.append((t, event, {"reason": reason, "q": np.asarray(q).tolist()}))
+            q = hold.sample(t, JointReference.zeros(self.model.n)).q
+            self.events.append((t, event, {"reason": reason, "q": q.tolist()}))
         if self.modes.mode is Mode.TRACK:
             self._go(Mode.HOLD, t, f"joint hold: {reason}")
 
@@ -596,8 +597,8 @@ class DaemonTick:
         self.aborted_moves += 1
         homing = self._then == "plan"
         retry = homing and self._retries < HOMING_TRIES - 1
-        self._joint_hold(t, est.q, f"move aborted: {reason}", "move_aborted",
-                         self._brake(t, est, data))
+        self._joint_hold(t, self._brake(t, est, data), f"move aborted: {reason}",
+                         "move_aborted")
         if self.exit_when_done and not retry:  # a scenario run cannot go on: end it, failed
             self.request_stop(f"move aborted: {reason}")
         if retry:
@@ -669,7 +670,7 @@ class DaemonTick:
         why = arm_clear(self.model, data, q, self.settings.joint_position_margin,
                         self.loop.joint_hold.min_sigma)
         if why:
-            self._joint_hold(t, q, why)
+            self._joint_hold(t, JointHold(np.array(q, float)), why)
             return self._refuse_plan(t, q, f"{why} (control.joint_position_margin)")
         self._retries = 0
         self._tool_hold(p, R)
@@ -731,7 +732,8 @@ class DaemonTick:
                 return f"no hold in {mode.name}"
             if self.joints:
                 if mode is Mode.TRACK:  # stop the joint move where its reference is
-                    self._joint_hold(t, self.joint_path.sample(t, self.jref).q, "hold command")
+                    here = self.joint_path.sample(t, self.jref).q
+                    self._joint_hold(t, JointHold(np.array(here)), "hold command")
                     return ""
                 why = arm_clear(self.model, data, est.q, self.settings.joint_position_margin,
                                 self.loop.joint_hold.min_sigma)
