@@ -12,7 +12,7 @@ STAMP  := $(VENV)/.installed-stamp
 BUILD_REQUIRES := "scikit-build-core>=0.11,<2" "nanobind>=2.9,<4" "libpinocchio>=4.1,<4.2" \
                   "cmeel-eigen>=3.4,<3.5"
 
-.PHONY: run test lint bench mutate clean
+.PHONY: run test lint bench mutate mutate-cpp clean
 
 $(STAMP): pyproject.toml CMakeLists.txt $(wildcard cpp/*.cpp cpp/*.hpp)
 	$(PYTHON) -m venv $(VENV)
@@ -44,6 +44,11 @@ bench: $(STAMP)
 mutate: $(STAMP)
 	nice -n 10 $(BIN)/mutmut run --max-children 2 $(MUTANTS)
 	$(BIN)/mutmut results --all true | $(BIN)/python tests/mutation_score.py --survivors
+
+# hand-made mutants of the compiled core (cpp/, which mutmut cannot mutate): ~35 min on 2 cores;
+# MUTANTS="L5 C4" runs some (tests/cpp_mutants.py)
+mutate-cpp: $(STAMP)
+	nice -n 10 $(BIN)/python tests/cpp_mutants.py $(MUTANTS)
 
 clean:
 	rm -rf $(VENV) build *.egg-info mutants

@@ -6,7 +6,12 @@
 # degrade unpredictably. At 250 Hz the rig takes about half of that while every path (drivers,
 # protocols, modes, watchdogs, faults) is the same; lock-step `reach` tracks 4.17 mm RMS at
 # 250 Hz against 4.12 mm at 500 Hz. `uvmsd bench hil` measures the product's 500 Hz.
+# The joint watchdog counts ticks: 125 keeps its 0.5 s (at 250 ticks, 1 s of a silent node's
+# stale state let the tool controller saturate the others as the limp joint fell: one
+# full-suite `test_faults[can]`, 2026-12-20).
 extends: ../config/odin-hil.yaml
 
 loop:
   fast_rate_hz: 250
+  watchdog:
+    joint_timeout_ticks: 125

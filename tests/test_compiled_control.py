@@ -195,6 +195,29 @@ def test_a_nan_into_each_compiled_entry_point_gives_the_flagged_output(model):
     assert estimator.rejected == 2 and np.isfinite(e.eta).all()
 
 
+def test_the_compiled_soft_limits_are_the_numpy_bounds_near_both_limits(model):
+    """The compiled soft joint limits (the velocity band narrowed within joint_position_margin
+    of each position limit, then q_ddot bounded to reach it within joint_limit_time) against
+    ``ref_laws.joint_acceleration_bounds``: inside the margin of the lower and the upper
+    limit, at them and beyond them, moving either way, with the law's input far outside the
+    bounds on both sides so the clip binds (the random states of the law test above seldom
+    come within the margin: a sign error in the upper band passed them)."""
+    s = ControlSettings(friction_coulomb=0.0, friction_viscous=0.0)
+    lim, finish, n = limits(model, s), _core.Finish(model.n), model.n
+    m, rng = s.joint_position_margin, np.random.default_rng(3)
+    tiny_M = 1e-9 * np.eye(n)  # the torque far inside tau_max: u is the clipped input
+    for limit, inward in ((model.q_min, 1.0), (model.q_max, -1.0)):
+        for depth in (0.7 * m, 0.3 * m, 0.0, -0.05):  # inside the margin, at, beyond
+            q = limit + inward * depth
+            qdot = rng.uniform(-1.0, 1.0, n) * model.qdot_max
+            lo, hi = ref_laws.joint_acceleration_bounds(q, qdot, model.q_min, model.q_max,
+                                                        model.qdot_max, m, s.joint_limit_time)
+            for u_in in (np.full(n, 1e4), np.full(n, -1e4)):
+                assert finish(lim, u_in, q, qdot, tiny_M, np.zeros(n))
+                np.testing.assert_allclose(finish.u, np.clip(u_in, lo, hi), rtol=1e-12)
+                assert finish.joint_limited and not finish.torque_saturated
+
+
 def _measurements(model, rng, t, eta, nu, q):
     vehicle = VehicleMeasurement(eta=eta + rng.normal(0, 1e-3, 6), nu=nu + rng.normal(0, 1e-3, 6),
                                  attitude_stamp=t - 0.01, position_stamp=t - 0.03)

@@ -159,6 +159,32 @@ def test_gate_hysteresis():
         ControlSettings(u_slow_gate_on=0.01, u_slow_gate_off=0.02)
 
 
+def test_the_compiled_gate_has_the_hysteresis(model):
+    """The controller's own gate (not the reference's): with ``off`` between the lowest and the
+    middle margin of three states and ``on`` between the middle and the highest, the margins
+    high, middle, low, middle, high switch u_slow on, keep it on, off, keep it off, on again:
+    3 switches (without the hysteresis the first middle margin switched it off)."""
+    rng = np.random.default_rng(8)
+    probe = make_controller("two_time_scale", model, ControlSettings(**ALWAYS_ON))
+    states = []
+    for _ in range(12):
+        est = _state(model, rng)
+        data, _, _ = _evaluate(model, est)
+        probe.update_slow(0.0, est, data)
+        states.append((probe.coupling.sigma_min, est, data))
+    states.sort(key=lambda x: x[0])
+    low, middle, high = states[0], states[len(states) // 2], states[-1]
+    assert low[0] < middle[0] < high[0]
+    c = make_controller("two_time_scale", model, ControlSettings(
+        u_slow_gate_on=0.5 * (middle[0] + high[0]), u_slow_gate_off=0.5 * (low[0] + middle[0])))
+    active = []
+    for i, (_, est, data) in enumerate((high, middle, low, middle, high)):
+        c.update_slow(0.1 * i, est, data)
+        active.append(c.u_slow_active)
+    assert active == [True, True, False, False, True]
+    assert c.gate.events == 3
+
+
 def test_gate_keeps_u_slow_off_on_odin_and_reports_it(model):
     """ODIN + Bravo: the arm's authority over the vehicle (~0.003 m/rad) is below the default
     gate, so ``two_time_scale`` is ``no_damping`` there; forced on, u_slow acts."""

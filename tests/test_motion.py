@@ -31,7 +31,7 @@ from uvmsd.trajectory import (
     JointReference,
     ToolLimits,
     ToolMove,
-    _left_jacobian,
+    angular_rates,
     at_rest,
     rotation_limits,
 )
@@ -87,11 +87,11 @@ def _path(phi, v, a, j):
 def _w(path, t):
     """``w = J_l(phi) phi_dot`` on ``path`` at ``t``."""
     phi, dphi = path(t)
-    return _left_jacobian(phi, dphi)[0] @ dphi
+    return np.array(angular_rates(phi, dphi, np.zeros(3))[0])
 
 
 @pytest.mark.parametrize("theta", [0.0, 3e-3, 9.9e-3, 1.01e-2, 0.3, 1.0, 2.0, 3.0])
-def test_the_left_jacobian_rate_is_the_derivative_and_the_rotation_bounds_hold(theta):
+def test_the_angular_rates_are_the_derivatives_and_the_rotation_bounds_hold(theta):
     """``w = J_l(phi) phi_dot`` is the angular velocity of ``exp(phi(t))``; its derivative is
     ``J_l phi_ddot + (dJ_l/dt) phi_dot`` (both branches: series below |phi| = 0.01, closed form
     above); and the extra terms of ``alpha`` and ``d alpha/dt`` stay within the module doc's
@@ -106,9 +106,9 @@ def test_the_left_jacobian_rate_is_the_derivative_and_the_rotation_bounds_hold(t
         h = 1e-4
         R = [so3_exp(f(t)[0]) for t in (-h, 0.0, h)]
         w_fd = so3_log(R[2] @ R[0].T) / (2 * h)
-        Jl, Jdot_v = _left_jacobian(phi, v)
-        assert np.allclose(Jl @ v, w_fd, rtol=0, atol=1e-6 * (1 + np.linalg.norm(v)))
-        alpha = Jl @ a + Jdot_v
+        w, alpha = (np.array(x) for x in angular_rates(phi, v, a))
+        Jdot_v = np.array(angular_rates(phi, v, np.zeros(3))[1])
+        assert np.allclose(w, w_fd, rtol=0, atol=1e-6 * (1 + np.linalg.norm(v)))
         alpha_fd = (_w(f, h) - _w(f, -h)) / (2 * h)
         assert np.allclose(alpha, alpha_fd, rtol=0, atol=1e-5 * (1 + np.linalg.norm(v))**2)
         # the extra terms (the path's own jerk removed) against their bounds
@@ -120,9 +120,61 @@ def test_the_left_jacobian_rate_is_the_derivative_and_the_rotation_bounds_hold(t
         worst_j = max(worst_j, np.linalg.norm(extra_j)
                       / (nv * na * (1 + theta) / 2 + nv**3 * theta / 6 + 1e-12))
         # |J_l| <= 1: the speed of phi bounds w's
-        assert np.linalg.svd(Jl, compute_uv=False).max() <= 1.0 + 1e-12
+        assert np.linalg.norm(w) <= np.linalg.norm(v) * (1.0 + 1e-12)
     # measured: up to 0.995 (the alpha bound is sharp at small angles) and 0.79
     assert worst_a <= 1.0 + 1e-6 and worst_j <= 1.0
+
+
+def test_the_angular_rates_are_continuous_where_the_series_takes_over():
+    """The series (|phi| < 0.01) and the closed form agree at the switch to rounding: a wrong
+    coefficient in either shows as a step there."""
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        axis, dphi = rng.normal(size=3), rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        ddphi = rng.normal(size=3)
+        below = angular_rates(axis * (0.01 - 1e-9), dphi, ddphi)
+        above = angular_rates(axis * (0.01 + 1e-9), dphi, ddphi)
+        for x, y in zip(below, above, strict=True):
+            np.testing.assert_allclose(x, y, rtol=0, atol=1e-9 * (1 + np.linalg.norm(dphi))**2)
+
+
+def _moving_start(rng):
+    """A tool state moving and turning across the next move's rotation."""
+    start = at_rest(rng.uniform(-0.1, 0.1, 3), so3_exp(rng.uniform(-0.3, 0.3, 3)))
+    start.v[:], start.a[:] = rng.uniform(-0.05, 0.05, 3), rng.uniform(-0.1, 0.1, 3)
+    start.w[:], start.alpha[:] = rng.uniform(-0.4, 0.4, 3), rng.uniform(-0.8, 0.8, 3)
+    return start
+
+
+def test_a_move_from_a_turning_start_has_the_exact_angular_acceleration(cfg):
+    """From a state turning across the new rotation (so ``phi`` and ``phi_dot`` are not
+    parallel and ``dJ_l/dt`` matters), ``alpha`` is the derivative of ``w`` (central
+    differences), and the move's angular limits were computed for at least the largest angle
+    it turns through."""
+    L = ToolLimits.of(cfg.loop.motion)
+    rng = np.random.default_rng(12)
+    worst, overshoots = 0.0, 0
+    for i in range(8):
+        start = _moving_start(rng)
+        phi1 = rng.uniform(-0.5, 0.5, 3)
+        if i % 2:  # a small turn from a fast one across it: the profile turns past the target
+            phi1 *= 0.05 / np.linalg.norm(phi1)
+            start.w[:] = 0.45 * np.cross(phi1, rng.normal(size=3)) / np.linalg.norm(
+                np.cross(phi1, rng.normal(size=3)))
+        move = ToolMove(0.0, start, start.p + rng.uniform(-0.1, 0.1, 3),
+                        so3_exp(phi1) @ start.R, L)
+        h = 1e-4
+        s = _samples(move, 0.0, move.duration, h)
+        alpha_fd = (s["w"][2:] - s["w"][:-2]) / (2 * h)
+        worst = max(worst, float(np.abs(alpha_fd - s["alpha"][1:-1]).max()))
+        turned = max(np.linalg.norm(so3_log(R @ start.R.T)) for R in s["R"])
+        assert move.theta >= turned * (1 - 1e-9), (move.theta, turned)
+        overshoots += turned > 1.5 * np.linalg.norm(phi1)
+    # measured 1.1e-4 rad/s^2 (the differences across ruckig's jerk switches); without the
+    # (dJ_l/dt) phi_dot term 3.2e-3
+    assert worst < 4e-4, worst
+    assert overshoots >= 3, overshoots  # measured 4 of 4 small turns
 
 
 def test_rotation_limits_leave_room_for_the_coupling_and_keep_half(cfg):
@@ -380,7 +432,7 @@ def test_the_brake_asks_no_joint_for_more_than_its_share_and_no_more_than_the_ca
 
     from uvmsd.model.dynamics import ModelData, configuration, evaluate
 
-    BRAKE_MIN, BRAKE_MAX = 1.0, 20.0  # rad/s^2, as documented (docs/motion.md)  # noqa: N806
+    BRAKE_MIN, BRAKE_MAX = 1.0, 20.0  # rad/s^2, as documented (docs/motion.md)
 
     tick = Rig(cfg, model).tick
     data = ModelData(model)
@@ -503,6 +555,8 @@ def test_a_move_tracked_too_badly_aborts_into_the_joint_hold(cfg, model, scenari
     bias["dq"] = 0.4  # the encoder slips: the tool seems 0.2 m off
     rig.run(until=lambda k: k.mode is Mode.HOLD, limit=50)
     assert k.hold_kind == "joint" and "move_aborted" in _kinds(k) and k.aborted_moves == 1
+    (aborted,) = [f for _, kind, f in k.events if kind == "move_aborted"]
+    np.testing.assert_allclose(aborted["q"], k.joint_path.q0)  # where the brake found the arm
     if scenario_run:
         rig.run(until=lambda k: k.finished, limit=1000)
         assert k.stop_reason.startswith("move aborted: tool error")

@@ -27,6 +27,7 @@ within ``loop.motion``'s limits, not only ``phi``'s derivatives.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -40,6 +41,7 @@ from .control.types import ToolReference
 _OK = (Result.Working, Result.Finished)
 _FLOOR = 0.25  # per-axis share of a limit, at least: an axis off the move's line may brake
 _REPLANS = 4  # plans of a tool move at most, each for the angle the last one reached
+_TURN_SAMPLES = 24  # samples of a rotation profile for the largest angle it reaches
 _GENERATORS: dict[int, Ruckig] = {}
 
 
@@ -132,13 +134,21 @@ class ToolLimits:
                           1.875 * a / T, 5.78 * a / T**2, 60.0 * a / T**3)
 
 
-def _left_jacobian(phi: np.ndarray, dphi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``J_l(phi)`` of SO(3) (``d/dt exp(phi) = [J_l(phi) phi_dot]x exp(phi)``) and
-    ``(dJ_l/dt) phi_dot`` for ``phi_dot = dphi``. With ``J_l = I + a K + b K^2`` (``K = [phi]x``,
-    ``a = (1 - cos t) / t^2``, ``b = (t - sin t) / t^3``, ``t = |phi|``) and ``[dphi]x dphi = 0``:
-    ``(dJ_l/dt) dphi = (phi . dphi) (a' K dphi + b' K^2 dphi) / t + b [dphi]x K dphi``."""
-    theta2 = float(phi @ phi)
-    K = np.array([[0.0, -phi[2], phi[1]], [phi[2], 0.0, -phi[0]], [-phi[1], phi[0], 0.0]])
+Vec3 = Sequence[float]  # a three-vector: a list, a tuple or an array
+
+
+def _cross(u: Vec3, v: Vec3) -> tuple[float, float, float]:
+    return (u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0])
+
+
+def angular_rates(phi: Vec3, dphi: Vec3, ddphi: Vec3) -> tuple[Vec3, Vec3]:
+    """The angular velocity and acceleration of ``R(t) = exp(phi(t)) R_0`` (NED axes):
+    ``w = J_l phi_dot`` and ``alpha = J_l phi_ddot + (dJ_l/dt) phi_dot``. With ``J_l = I +
+    a K + b K^2`` (``K = [phi]x``, ``a = (1 - cos t) / t^2``, ``b = (t - sin t) / t^3``,
+    ``t = |phi|``) and ``[phi_dot]x phi_dot = 0``: ``(dJ_l/dt) phi_dot = (phi . phi_dot)
+    (a' K + b' K^2) phi_dot / t + b [phi_dot]x K phi_dot``. Floats, not numpy: three-vectors
+    cost less so, every tick of a move."""
+    theta2 = phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]
     if theta2 < 1e-4:  # the series: the closed forms cancel catastrophically near 0
         a = 0.5 - theta2 / 24.0 + theta2 * theta2 / 720.0
         b = 1.0 / 6.0 - theta2 / 120.0 + theta2 * theta2 / 5040.0
@@ -150,10 +160,32 @@ def _left_jacobian(phi: np.ndarray, dphi: np.ndarray) -> tuple[np.ndarray, np.nd
         a, b = (1.0 - c) / theta2, (t - s) / (theta2 * t)
         a1 = (t * s - 2.0 * (1.0 - c)) / (theta2 * theta2)  # a'(t) / t
         b1 = ((1.0 - c) * t - 3.0 * (t - s)) / (theta2 * theta2 * t)  # b'(t) / t
-    Kd = K @ dphi
-    KKd = K @ Kd
-    Jdot_dphi = float(phi @ dphi) * (a1 * Kd + b1 * KKd) + b * np.cross(dphi, Kd)
-    return np.eye(3) + a * K + b * (K @ K), Jdot_dphi
+    Kd = _cross(phi, dphi)
+    KKd = _cross(phi, Kd)
+    Kdd = _cross(phi, ddphi)
+    KKdd = _cross(phi, Kdd)
+    rate = _cross(dphi, Kd)
+    p = phi[0] * dphi[0] + phi[1] * dphi[1] + phi[2] * dphi[2]
+    w = tuple(dphi[i] + a * Kd[i] + b * KKd[i] for i in range(3))
+    alpha = tuple(ddphi[i] + a * Kdd[i] + b * KKdd[i] + p * (a1 * Kd[i] + b1 * KKd[i])
+                  + b * rate[i] for i in range(3))
+    return w, alpha
+
+
+def _turned(profile: _Profile) -> float:
+    """The largest ``|phi(t)|`` of a tool move's profile (DOF 3-5): the largest of
+    ``_TURN_SAMPLES`` evenly spaced samples plus half a spacing at the samples' top speed
+    (what may lie between two). Not ruckig 0.19's ``position_extrema``: from a start beyond
+    the limits (a re-target) it leaves out the braking phase (measured 0.166 rad on an axis
+    that reached 0.206)."""
+    T = float(profile.duration)
+    dt = T / (_TURN_SAMPLES - 1)
+    largest = speed = 0.0
+    for k in range(_TURN_SAMPLES):
+        x, dx, _ = profile.at_time(k * dt)
+        largest = max(largest, math.hypot(x[3], x[4], x[5]))
+        speed = max(speed, math.hypot(dx[3], dx[4], dx[5]))
+    return largest + speed * dt / 2
 
 
 def rotation_limits(L: ToolLimits, theta: float) -> tuple[float, float, float]:
@@ -192,6 +224,7 @@ class ToolMove:
         # the rotation's limits depend on how far it turns, known once planned: plan for the
         # target's angle, then again for the largest the profile reaches while it passes it
         theta = float(np.linalg.norm(phi1))
+        turning = bool(np.any(start.w) or np.any(start.alpha))
         for _ in range(_REPLANS):
             speed, acceleration, jerk = rotation_limits(L, theta)
             self.profile = plan(
@@ -204,10 +237,13 @@ class ToolMove:
                 np.concatenate((L.jerk * cp, jerk * cr)),
                 minimum_duration,
             )
-            reached = math.hypot(*(max(-b.min, b.max) for b in self.profile.position_extrema[3:]))
-            if reached <= theta * (1.0 + 1e-9):  # == |phi1| for a move that does not overshoot
+            if not turning:  # from rest each axis goes straight to phi1: |phi| <= |phi1|
+                break
+            reached = _turned(self.profile)
+            if reached <= theta:
                 break
             theta = 1.05 * reached
+        self.theta = theta  # rad: the rotation the angular limits were computed for
         self.duration = float(self.profile.duration)
         self.end = self.t0 + self.duration
 
@@ -217,11 +253,9 @@ class ToolMove:
         out.p[:] = x[:3]
         out.v[:] = dx[:3]
         out.a[:] = ddx[:3]
-        phi, dphi = np.array(x[3:]), np.array(dx[3:])
-        Jl, Jdot_dphi = _left_jacobian(phi, dphi)
-        out.R[:] = so3_exp(phi) @ self.R0
-        out.w[:] = Jl @ dphi
-        out.alpha[:] = Jl @ ddx[3:] + Jdot_dphi
+        phi = x[3:]
+        out.R[:] = so3_exp(np.array(phi)) @ self.R0
+        out.w[:], out.alpha[:] = angular_rates(phi, dx[3:], ddx[3:])
         return out
 
 

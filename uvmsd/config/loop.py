@@ -150,8 +150,7 @@ class LoopConfig(Section):
         10.0, gt=0, le=600, unit="s", doc="window of the timing percentiles in the status"
     )
     status_rate_hz: float = param(
-        4.0, gt=0, le=50, unit="Hz",
-        doc="status line rate (commands and events are passed on every 20 ms)",
+        4.0, gt=0, le=50, unit="Hz", doc="supervisor rate: status line, sd_notify, commands"
     )
 
     @property
