@@ -602,7 +602,7 @@ def test_torque_clamped_on_the_joint_paths_whatever_the_inputs(values, path):
         if path == "joint_move":
             rig.tick.command({"kind": "mode", "mode": "stow"})
         else:
-            rig.tick._joint_hold(rig.t, JointHold(np.array(rig.tick.step.estimate.q)), "test")
+            rig.tick._joint_hold(rig.t, JointHold(rig.tick.step.estimate.q), "test")
         rig.run(2)
     bad = np.array(values)
     rig.mutate = lambda meas, t: _with(meas, bad)

@@ -307,10 +307,13 @@ class JointMove:
 
 @dataclass(frozen=True)
 class JointHold:
-    """Hold the joints at ``q`` (rad)."""
+    """Hold the joints at ``q`` (rad; copied: a caller's buffer may change after)."""
 
     q: np.ndarray
     end: float = math.inf
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "q", np.array(self.q, float))
 
     def sample(self, t: float, out: JointReference) -> JointReference:
         """The joint reference at time ``t`` (s): constant."""

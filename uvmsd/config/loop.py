@@ -123,7 +123,7 @@ class JointHoldConfig(Section):
     brake_share: float = param(
         0.5, gt=0, le=1, doc="a joint found moving (fault reset, aborted move, arm not clear) "
         "is braked to rest at the deceleration this share of its torque beyond the model's "
-        "h* gives it (through M*'s diagonal), then held where it stopped"
+        "h* gives it (through M*, coupling included), then held where it stopped"
     )
 
 

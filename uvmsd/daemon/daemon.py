@@ -234,8 +234,7 @@ class Daemon:
             for s, h in old_handlers.items():
                 signal.signal(s, h)
             self.notifier.close()
-        if self.exit_code == 0 and (ex.error is not None
-                                    or tick.stop_reason.startswith("move aborted")):
+        if self.exit_code == 0 and (ex.error is not None or tick.failed):
             self.exit_code = 1
         return self.summary(wall)
 

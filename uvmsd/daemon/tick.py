@@ -135,6 +135,7 @@ class DaemonTick:
         self.flags = Flag.NONE
         self.finished = False
         self.stop_reason = ""
+        self.failed = False  # the run ended because it could not go on (exit 1)
         self.fault_reason = ""
         self.mode_before_stop = Mode.STARTUP
         self._stop_request: str | None = None
@@ -446,7 +447,7 @@ class DaemonTick:
         why = arm_clear(self.model, data, est.q, self.settings.joint_position_margin,
                         self.loop.joint_hold.min_sigma)
         if why:
-            self._joint_hold(t, JointHold(self._joint_start(est)[0].copy()), why)
+            self._joint_hold(t, JointHold(self._joint_start(est)[0]), why)
         else:
             self._tool_hold(data.p_e, data.R_e)
         if self.modes.mode is not Mode.HOLD:
@@ -600,6 +601,7 @@ class DaemonTick:
         self._joint_hold(t, self._brake(t, est, data), f"move aborted: {reason}",
                          "move_aborted")
         if self.exit_when_done and not retry:  # a scenario run cannot go on: end it, failed
+            self.failed = True
             self.request_stop(f"move aborted: {reason}")
         if retry:
             self._retries += 1
@@ -670,7 +672,7 @@ class DaemonTick:
         why = arm_clear(self.model, data, q, self.settings.joint_position_margin,
                         self.loop.joint_hold.min_sigma)
         if why:
-            self._joint_hold(t, JointHold(np.array(q, float)), why)
+            self._joint_hold(t, JointHold(q), why)
             return self._refuse_plan(t, q, f"{why} (control.joint_position_margin)")
         self._retries = 0
         self._tool_hold(p, R)
@@ -695,7 +697,7 @@ class DaemonTick:
         self._stop_control = mode is Mode.HOLD or mode is Mode.TRACK
         if self._stop_control:
             if self.joints:
-                self.joint_path = JointHold(np.array(self.joint_path.sample(t, self.jref).q))
+                self.joint_path = JointHold(self.joint_path.sample(t, self.jref).q)
             else:
                 self._tool_hold(self.ref.p, self.ref.R)
         self._go(Mode.STOPPING, t, reason)
@@ -732,8 +734,8 @@ class DaemonTick:
                 return f"no hold in {mode.name}"
             if self.joints:
                 if mode is Mode.TRACK:  # stop the joint move where its reference is
-                    here = self.joint_path.sample(t, self.jref).q
-                    self._joint_hold(t, JointHold(np.array(here)), "hold command")
+                    here = JointHold(self.joint_path.sample(t, self.jref).q)
+                    self._joint_hold(t, here, "hold command")
                     return ""
                 why = arm_clear(self.model, data, est.q, self.settings.joint_position_margin,
                                 self.loop.joint_hold.min_sigma)
