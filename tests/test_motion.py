@@ -463,6 +463,24 @@ def test_the_brake_asks_no_joint_for_more_than_its_share_and_no_more_than_the_ca
     assert capped > 100 and coupled > 65 and checked > 100, (capped, coupled, checked)
 
 
+def test_the_brake_plans_from_velocities_within_the_joint_limits(cfg, model):
+    """A velocity reading beyond ``qdot_max`` (a light joint chattering under the safe action)
+    is braked from ``qdot_max``: the planned stop lies within ``qdot_max^2 / (2 a)``, not the
+    2.5 rad a 10 rad/s reading at 20 rad/s^2 would plan."""
+    from types import SimpleNamespace
+
+    from uvmsd.model.dynamics import ModelData, configuration, evaluate
+
+    tick, data = Rig(cfg, model).tick, ModelData(model)
+    q = np.array(cfg.postures["home"], float)
+    qdot = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 10.0])
+    evaluate(model, data, configuration(np.zeros(6), q), np.concatenate((np.zeros(6), qdot)))
+    brake = tick._brake(0.0, SimpleNamespace(q=q, qdot=qdot), data)
+    a = np.abs(brake.a[5])
+    assert brake.qdot0[5] == model.qdot_max[5]
+    assert abs(brake.q[5] - q[5]) <= model.qdot_max[5] ** 2 / (2 * a) + 1e-12 < 2.5
+
+
 def test_a_fault_reset_brakes_a_falling_arm_within_its_braking_distance(cfg, model):
     """A reset that finds joints moving fast (the arm falling while the nodes were limp)
     brakes them to rest at the deceleration of ``brake_share`` of their spare torque and

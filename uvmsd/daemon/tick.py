@@ -580,15 +580,19 @@ class DaemonTick:
         through ``M*``'s diagonal (Eq. 53), within ``BRAKE_MIN``..``BRAKE_MAX`` rad/s^2, then
         all scaled down together until ``M*`` times the decelerations of all the moving
         joints at once (the coupling: a light elbow stopped hard pulls on the shoulder) stays
-        within those shares."""
-        budget = self.loop.joint_hold.brake_share * np.maximum(
-            self.model.tau_max - np.abs(data.h_star), 0.0)
+        within those shares. From the measured velocities within ``qdot_max``: a reading beyond
+        it is no motion to plan a stop from (the light wrist chattering at +-10 rad/s under the
+        safe action at 250 Hz gave a 2.5 rad brake in a random direction)."""
+        m = self.model
+        qdot = np.clip(est.qdot, -m.qdot_max, m.qdot_max)
+        budget = self.loop.joint_hold.brake_share * np.maximum(m.tau_max - np.abs(data.h_star),
+                                                               0.0)
         a = np.clip(budget / np.diag(data.M_star), BRAKE_MIN, BRAKE_MAX)
-        demand = np.abs(data.M_star @ (np.sign(est.qdot) * a))
+        demand = np.abs(data.M_star @ (np.sign(qdot) * a))
         over = demand > budget
         if over.any():
             a *= float(np.min(budget[over] / demand[over]))
-        return JointBrake(t, est.q, est.qdot, np.maximum(a, BRAKE_MIN))
+        return JointBrake(t, est.q, qdot, np.maximum(a, BRAKE_MIN))
 
     def _abort(self, t: float, est: StateEstimate, data: ModelData, reason: str) -> None:
         """A move tracked too badly: stop into the joint hold where the arm is. A homing move
