@@ -236,9 +236,34 @@ def test_stale_joint_faults_with_damping_on_fresh_joints(cfg, model, start):
     assert k.mode is Mode.FAULT and "stale" in k.fault_reason
     assert k.flags & Flag.JOINT_STALE and k.flags & Flag.SAFE_ACTION
     qdot = k.meas.joints.qdot
-    expected = np.clip(-cfg.loop.safe_damping * qdot, -model.tau_max, model.tau_max)
+    expected = np.clip(-k.K_safe * qdot, -model.tau_max, model.tau_max)
     expected[2] = 0.0  # a stale velocity must not become a constant push
     assert np.allclose(cmd.tau_m, expected)
+
+
+@pytest.mark.parametrize("hz", [250.0, 500.0])
+def test_the_damping_safe_action_brings_the_light_wrist_to_rest_without_chatter(cfg, model, hz):
+    """FAULT (one joint stale) with the wrist roll spun to 8 rad/s: its safe-action damping is
+    bounded by its inertia and the period, so it slows to rest without changing sign more
+    than a few times. Measured: 3 (250 Hz) and 7 (500 Hz) sign changes, peak 0.5-0.9 N m,
+    |qdot| <= 0.05 rad/s over the last 0.25 s; one K = 2 N m s/rad for every joint gave 83
+    sign changes at +-20 N m and 31 rad/s at 250 Hz, 55 sign changes at 500 Hz."""
+    c = dataclasses.replace(cfg, loop=_loop(cfg, fast_rate_hz=hz))
+    rig = Rig(c, model).to_hold()
+    k = rig.tick
+    assert k.K_safe[5] < 0.5 * cfg.loop.safe_damping  # the wrist's bound is what acts
+    np.testing.assert_array_equal(k.K_safe[1:3], cfg.loop.safe_damping)  # heavy joints: K
+    rig.mutate = _stale_joint(2, 10**6)
+    rig.run(until=lambda k: k.mode is Mode.FAULT)
+    rig.backend.plant.mu[6 + 5] = 8.0
+    taus, qdots = [], []
+    for _ in range(int(0.5 * hz)):
+        taus.append(rig.run(1).tau_m[5])
+        qdots.append(rig.backend.truth().qdot[5])
+    assert k.mode is Mode.FAULT
+    assert np.count_nonzero(np.diff(np.sign(taus))) <= 15
+    assert np.max(np.abs(taus)) <= 2.0
+    assert np.max(np.abs(qdots[len(qdots) // 2:])) <= 0.15
 
 
 def test_zero_torque_safe_action(cfg, model):
@@ -403,7 +428,7 @@ def test_stop_holds_then_ramps_to_the_safe_action_within_half_a_second(cfg, mode
     assert k.stop_s <= 0.5 + rig.dt
     assert k.flags & Flag.SAFE_ACTION
     qdot = k.meas.joints.qdot
-    safe = np.clip(-cfg.loop.safe_damping * qdot, -model.tau_max, model.tau_max)
+    safe = np.clip(-k.K_safe * qdot, -model.tau_max, model.tau_max)
     assert np.allclose(taus[-1], safe)
     assert np.all(np.abs(np.array(taus)) <= model.tau_max + 1e-12)
 

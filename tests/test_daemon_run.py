@@ -80,7 +80,7 @@ def test_control_thread_error_still_writes_the_safe_action(cfg):
                                                       signals=False))
     backend, writes, calls = d.backend, [], [0]
     read, write = backend.read, backend.write
-    qdot = np.array([0.3, -0.2, 0.1, -0.4, 0.5, -30.0])  # the last one beyond the clip
+    qdot = np.array([0.3, -0.2, 0.1, -0.4, 0.5, -3000.0])  # the last one beyond the clip
 
     def failing_read(t, dt):
         calls[0] += 1
@@ -100,7 +100,7 @@ def test_control_thread_error_still_writes_the_safe_action(cfg):
     s = d.run()
     assert s["exit_code"] == 1 and "driver died" in s["error"]
     tau_max = d.model.tau_max
-    expected = np.clip(-cfg.loop.safe_damping * qdot, -tau_max, tau_max)
+    expected = np.clip(-d.tick.K_safe * qdot, -tau_max, tau_max)
     assert expected[5] == -tau_max[5] * np.sign(qdot[5])
     np.testing.assert_array_equal(writes[-1], expected)
 
@@ -194,6 +194,35 @@ def test_daemon_notifies_ready_watchdog_status_stopping(cfg, tmp_path):
     assert got.count("WATCHDOG=1") >= 2  # every 0.1 s while healthy, after start-up
     assert any(m.startswith("STATUS=") and "HOLD" in m for m in got)
     assert got[-1].startswith("STOPPING=1")
+
+
+def test_shore_commands_are_passed_on_far_more_often_than_the_status_line(cfg, monkeypatch):
+    """The supervisor hands shore commands to the tick every SUPERVISOR_WAKE_S (20 ms), not at
+    ``loop.status_rate_hz`` (here one status line per 4 s, which delayed commands by up to a
+    status period): the polls of the link come tens of milliseconds apart, and a ``stop``
+    offered at the third ends the run without waiting for a status line."""
+    from uvmsd.daemon import daemon as daemon_module
+
+    polls: list[float] = []
+    real_open_link = daemon_module.open_link
+
+    def open_link(*args, **kwargs):
+        link, note = real_open_link(*args, **kwargs)
+
+        def poll_command():
+            polls.append(time.monotonic())
+            return {"kind": "mode", "mode": "stop", "id": 1} if len(polls) == 3 else None
+
+        link.poll_command = poll_command
+        return link, note
+
+    monkeypatch.setattr(daemon_module, "open_link", open_link)
+    slow_status = dataclasses.replace(cfg, loop=dataclasses.replace(cfg.loop, status_rate_hz=0.25))
+    s = Daemon(slow_status, RunOptions(duration=60.0, telemetry=False, signals=False)).run()
+    assert s["exit_code"] == 0 and s["stop_reason"] == "stop command"
+    gaps = np.diff(polls[:3])
+    # measured 20-21 ms on an idle machine; 4 s (the status period) before the change
+    assert len(polls) >= 3 and float(np.max(gaps)) < 1.0, gaps
 
 
 # ---------------------------------------------------------------- signals (a real process)

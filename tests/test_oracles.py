@@ -193,6 +193,7 @@ def test_stop_ramp_follows_its_formula_at_every_tick(cfg, model):
     rig = _started(cfg, model, "TRACK", 150)
     rig.tick.loop = loop
     k = rig.tick
+    k.K_safe = np.full(model.n, loop.safe_damping)  # stiffer than the bound: a clearer blend
     law = k.step.law
     seen: dict[str, np.ndarray] = {}
     update_fast = law.update_fast
@@ -213,7 +214,7 @@ def test_stop_ramp_follows_its_formula_at_every_tick(cfg, model):
         seen.clear()
         tau = rig.run(1).tau_m.copy()
         assert k.mode is Mode.STOPPING
-        safe = np.clip(-loop.safe_damping * seen["qdot"], -model.tau_max, model.tau_max)
+        safe = np.clip(-k.K_safe * seen["qdot"], -model.tau_max, model.tau_max)
         if k.finished:
             np.testing.assert_allclose(tau, safe, rtol=0, atol=1e-12)
             break

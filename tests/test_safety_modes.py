@@ -67,3 +67,23 @@ def test_mode_history_keeps_the_first_1000_transitions():
     assert len(m.history) == 1000
     assert m.history[-1] == (997.0, Mode.TRACK, Mode.HOLD, "c")
     assert m.mode is Mode.HOLD and m.since == 1199.0  # the mode itself goes on changing
+
+
+def test_safe_gains_keep_every_joint_within_its_step_bound_at_any_posture(model):
+    """``K_j dt / M*_jj`` <= SAFE_STEP at 2,000 other random postures, with the vehicle
+    anywhere (the least inertia is searched, not only sampled: measured, it is below the least
+    of 20,000 samples for every joint); no gain above the configured K."""
+    from uvmsd.daemon.safety import SAFE_STEP, safe_gains
+    from uvmsd.model import ModelData, configuration, evaluate
+
+    dt, K = 1 / 250, 2.0
+    gains = safe_gains(model, K, dt)
+    assert np.all(gains <= K) and np.all(gains > 0) and np.any(gains < K)
+    np.testing.assert_allclose(safe_gains(model, K, dt / 2), np.minimum(K, 2 * gains), rtol=1e-12)
+    data, rng, worst = ModelData(model), np.random.default_rng(7), 0.0
+    for _ in range(2000):
+        q = rng.uniform(model.q_min, model.q_max)
+        eta = np.concatenate([rng.uniform(-5, 5, 3), rng.uniform(-0.5, 0.5, 3)])
+        evaluate(model, data, configuration(eta, q), np.zeros(model.nv))
+        worst = max(worst, float(np.max(gains * dt / np.diag(data.M_star))))
+    assert worst <= SAFE_STEP * (1 + 1e-12)

@@ -208,5 +208,5 @@ def test_daemon_tick_non_finite_input_faults_with_the_safe_action(start, where, 
     cmd = k.tick(3, t, meas)
     assert k.mode is Mode.FAULT
     qdot = meas.joints.qdot
-    safe = np.where(np.isfinite(qdot), -CFG.loop.safe_damping * qdot, 0.0)
+    safe = np.where(np.isfinite(qdot), -k.K_safe * qdot, 0.0)
     np.testing.assert_array_equal(cmd.tau_m, np.clip(safe, -MODEL.tau_max, MODEL.tau_max))

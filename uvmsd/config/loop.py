@@ -139,7 +139,10 @@ class LoopConfig(Section):
         "damping", doc="on FAULT and at exit: joint damping only (tau = -K qdot, clipped) or zero "
         "torque"
     )
-    safe_damping: float = param(2.0, ge=0, unit="N m s/rad", doc="K of the damping safe action")
+    safe_damping: float = param(
+        2.0, ge=0, unit="N m s/rad",
+        doc="K of the damping safe action (per joint at most 0.25 x its least inertia / period)",
+    )
     stop: StopConfig = param(factory=StopConfig)
     motion: MotionLimits = param(factory=MotionLimits)
     joint_hold: JointHoldConfig = param(factory=JointHoldConfig)
@@ -150,7 +153,8 @@ class LoopConfig(Section):
         10.0, gt=0, le=600, unit="s", doc="window of the timing percentiles in the status"
     )
     status_rate_hz: float = param(
-        4.0, gt=0, le=50, unit="Hz", doc="supervisor rate: status line, sd_notify, commands"
+        4.0, gt=0, le=50, unit="Hz",
+        doc="status line rate (commands and events are passed on every 20 ms)",
     )
 
     @property

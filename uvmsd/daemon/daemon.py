@@ -1,11 +1,13 @@
 """`uvmsd run`: the daemon. Builds the plant backend, the tick and the telemetry link from the
 config, sets up real time, runs the control thread and supervises it from the main thread.
 
-The main thread (the supervisor) wakes ``loop.status_rate_hz`` times a second for a few
-microseconds: it forwards mode changes and faults to the telemetry link and the log, passes shore
-commands to the tick, shows the live status line, feeds the systemd watchdog while the loop is
-healthy, and handles SIGTERM/SIGINT: the first begins STOPPING (hold, ramp to the safe action,
-exit 0 within 0.5 s); a second aborts at once, still writing the safe action.
+The main thread (the supervisor) wakes every ``SUPERVISOR_WAKE_S`` for a few microseconds: it
+forwards mode changes and faults to the telemetry link and the log and passes shore commands
+to the tick (so a command takes effect within ~20 ms of its acceptance), and
+``loop.status_rate_hz`` times a second shows the live status line; it feeds the systemd
+watchdog while the loop is healthy, and handles SIGTERM/SIGINT: the first begins STOPPING
+(hold, ramp to the safe action, exit 0 within 0.5 s); a second aborts at once, still writing
+the safe action.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from .notify import Notifier
 from .tick import DaemonTick, Plan
 
 Sink = Callable[[str], None]
+SUPERVISOR_WAKE_S = 0.02  # s: shore commands and events wait at most this long for the supervisor
 
 
 @dataclass
@@ -242,15 +245,17 @@ class Daemon:
         """The supervisor loop on the calling thread until the control thread ends."""
         loop, tick, link, notifier = self.cfg.loop, self.tick, self.link, self.notifier
         period = 1.0 / loop.status_rate_hz
+        wake = min(period, SUPERVISOR_WAKE_S)
         if notifier.watchdog_s > 0:
-            period = min(period, notifier.watchdog_s / 4)
+            wake = min(wake, notifier.watchdog_s / 4)
         healthy_ns = max(20 * ex.period_ns, 100_000_000)
         ready = False
-        last_watchdog = last_timing = -math.inf
+        last_watchdog = last_timing = last_status = -math.inf
+        last_state: tuple = ()
         for r in self.reports:
             self._log(f"realtime: {r.step}: {'ok' if r.ok else 'REFUSED'}: {r.detail}")
         self._log(self.link_note)
-        while not ex.done.wait(period):
+        while not ex.done.wait(wake):
             now = time.monotonic()
             if not ready and tick.ticks > 0:
                 ready = True
@@ -268,14 +273,17 @@ class Daemon:
             if healthy and notifier.watchdog_s > 0 and due:
                 notifier.watchdog()
                 last_watchdog = now
-            text = self.status_text(ex)
-            if now - last_timing >= 1.0:
-                last_timing = now
-                notifier.status(text)
-                link.status(self.status_dict())
-                link.timing(self.timing_dict(ex))
-            if self.options.status is not None:
-                self.options.status(text)
+            if now - last_status >= period:
+                last_status = now
+                text = self.status_text(ex)
+                state = (tick.mode, tick.motion, tick.flags)
+                if now - last_timing >= 1.0 or state != last_state:  # each second, on change
+                    last_timing, last_state = now, state
+                    notifier.status(text)
+                    link.status(self.status_dict())
+                    link.timing(self.timing_dict(ex))
+                if self.options.status is not None:
+                    self.options.status(text)
             if self._abort.is_set():
                 break
         self._forward_events()

@@ -52,7 +52,7 @@ from ..trajectory import (
 from .commands import ModeCommand, ShoreCommand, TargetCommand, parse_command, refusal
 from .mission import Trajectory, move_to
 from .modes import Flag, Mode, ModeMachine
-from .safety import clamp_torque, safe_torque
+from .safety import clamp_torque, safe_gains, safe_torque
 
 REJOIN_M = 0.1  # m: a held vehicle position replaced by a fresh one this far off ...
 REJOIN_RAD = 0.1  # rad: ... or a held attitude: a vehicle reset (the reference re-anchored)
@@ -126,6 +126,7 @@ class DaemonTick:
         self.tau = np.zeros(n)
         self.tau_v = np.zeros(6)
         self._safe = np.zeros(n)
+        self.K_safe = safe_gains(model, loop.safe_damping, self.dt)  # N m s/rad per joint
         self._fresh = np.zeros(n, bool)
         self._age = np.zeros(n)
         self.cmd = Command(self.tau, None)
@@ -493,7 +494,7 @@ class DaemonTick:
         if elapsed > stop.hold_s:
             s = min((elapsed - stop.hold_s) / max(stop.ramp_s, 1e-9), 1.0)
             q = meas.joints
-            safe_torque(self.loop.safe_action, q.qdot, self._fresh, self.loop.safe_damping,
+            safe_torque(self.loop.safe_action, q.qdot, self._fresh, self.K_safe,
                         self.model.tau_max, self._safe)
             self.tau *= 1.0 - s
             self.tau += s * self._safe
@@ -504,7 +505,7 @@ class DaemonTick:
     def _safe_action(self) -> None:
         meas = self.meas
         qdot = meas.joints.qdot if meas is not None else self._safe
-        safe_torque(self.loop.safe_action, qdot, self._fresh, self.loop.safe_damping,
+        safe_torque(self.loop.safe_action, qdot, self._fresh, self.K_safe,
                     self.model.tau_max, self.tau)
         if self.settings.passive:
             self.cmd.tau_v = None
