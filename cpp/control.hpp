@@ -27,6 +27,11 @@ Matrix6 J_v(const Vector6 &eta);                        // eta_dot = J_v(eta) nu
 Matrix6 J_v_inv(const Vector6 &eta);
 Matrix6 J_v_dot(const Vector6 &eta, const Vector6 &nu);  // along eta_dot = J_v nu
 Vector3 so3_log(const Mat3 &R);                          // rotation vector, theta in [0, pi]
+Mat3 so3_exp(const Vector3 &phi);                        // Rodrigues (motion.cpp)
+// A tool move's rotation R(t) = exp([phi]x) R_0 (uvmsd/trajectory.py): its inertial angular
+// velocity w = J_l phi_dot and acceleration alpha = J_l phi_ddot + (dJ_l/dt) phi_dot (motion.cpp)
+void angular_rates(const Vector3 &phi, const Vector3 &dphi, const Vector3 &ddphi, Vector3 &w,
+                   Vector3 &alpha);
 // Pinocchio configuration [x y z qx qy qz qw q] of eta (NED, Euler ZYX) and q
 void configuration(const Vector6 &eta, const VectorRef &q, VectorOut qpin);
 
@@ -75,6 +80,15 @@ struct Output {
   bool saturated = false, torque_saturated = false, joint_limited = false, fault = false;
   bool u_slow_saturated = false, u_slow_active = false;
 };
+
+// The last line before the actuators (uvmsd/daemon/safety.py): out = clip(tau, +-tau_max)
+// with every non-finite entry 0. True when tau was entirely finite.
+bool clamp_torque(const VectorRef &tau, const VectorRef &tau_max, VectorOut out);
+// The smallest singular value of A (min(rows, cols) in 1..6, else NaN), from the eigenvalues of
+// the smaller of A^T A and A A^T (fixed-size memory: no allocation); A may be any strided view.
+using StridedRef =
+    Eigen::Ref<const RowMatrix, 0, Eigen::Stride<Eigen::Dynamic, Eigen::Dynamic>>;
+double sigma_min(const StridedRef &A);
 
 // Soft joint limits on u (lo <= q_ddot <= hi), the torque tau = M u + b + friction, the finite
 // check, the clamp to tau_max and u = M^-1 (tau - b) when clamped. False: non-finite torque.

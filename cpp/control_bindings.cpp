@@ -5,6 +5,7 @@
 #include <nanobind/eigen/dense.h>
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
+#include <nanobind/stl/array.h>
 #include <nanobind/stl/tuple.h>
 
 #include "control.hpp"
@@ -307,6 +308,65 @@ void bind_control(nb::module_ &m) {
         "Accumulate e over dt (s); K_I e_int within the limit.")
       .def_prop_ro("e_int", [](uvms::TaskIntegral &i) { return view(i.e_int.data(), 6, nb::find(&i)); })
       .def_prop_ro("limit", [](uvms::TaskIntegral &i) { return i.limit; });
+
+  m.def("clamp_torque", [](const In &tau, const In &tau_max, Out out) {
+    const auto n = Eigen::Index(out.size());
+    Eigen::Map<uvms::Vector> o(out.data(), n);
+    if (!sized(tau, out.size()) || !sized(tau_max, out.size())) {
+      o.setZero();
+      return false;
+    }
+    using Map = Eigen::Map<const uvms::Vector>;
+    return uvms::clamp_torque(Map(tau.data(), n), Map(tau_max.data(), n), o); },
+    "tau"_a, "tau_max"_a, "out"_a.noconvert(),
+    "out = clip(tau, -tau_max, tau_max), non-finite entries 0 (missized: all 0); True when "
+    "tau was entirely finite.");
+
+  m.def("finite", [](const In &a) {
+    double sum = 0.0;  // a sum that overflows (|x| ~ 1e308) counts as non-finite, as in numpy
+    for (std::size_t i = 0; i < a.size(); ++i) sum += a.data()[i];
+    return std::isfinite(sum); }, "a"_a, "True when every entry of a is finite.");
+
+  m.def("sigma_min", [](const nb::ndarray<const double, nb::ndim<2>, nb::device::cpu> &A) {
+    const Eigen::Map<const uvms::RowMatrix, 0, Eigen::Stride<Eigen::Dynamic, Eigen::Dynamic>>
+        m(A.data(), Eigen::Index(A.shape(0)), Eigen::Index(A.shape(1)),
+          Eigen::Stride<Eigen::Dynamic, Eigen::Dynamic>(A.stride(0), A.stride(1)));
+    return uvms::sigma_min(m); }, "A"_a,
+    "The smallest singular value of A (min(rows, cols) in 1..6, else NaN).");
+
+  using Floats3 = std::array<double, 3>;
+  using Floats6 = std::array<double, 6>;  // ruckig's [x y z phi] of a tool move
+  m.def("so3_exp", [](const Floats3 &phi, Out out) {
+    if (out.size() != 9) return false;
+    Eigen::Map<uvms::Matrix3>(out.data()) = uvms::so3_exp(uvms::Vector3(phi[0], phi[1], phi[2]));
+    return true; }, "phi"_a, "out"_a.noconvert(),
+    "The rotation matrix exp([phi]x) (SO(3) exp, Rodrigues) into out (3x3).");
+
+  m.def("angular_rates", [](const Floats3 &phi, const Floats3 &dphi, const Floats3 &ddphi) {
+    uvms::Vector3 w, alpha;
+    uvms::angular_rates(uvms::Vector3(phi[0], phi[1], phi[2]),
+                        uvms::Vector3(dphi[0], dphi[1], dphi[2]),
+                        uvms::Vector3(ddphi[0], ddphi[1], ddphi[2]), w, alpha);
+    return std::make_tuple(std::make_tuple(w[0], w[1], w[2]),
+                           std::make_tuple(alpha[0], alpha[1], alpha[2])); },
+    "phi"_a, "dphi"_a, "ddphi"_a,
+    "The angular velocity and acceleration (w, alpha) of R(t) = exp([phi(t)]x) R_0, NED axes.");
+
+  m.def("tool_rotation", [](const Floats6 &x, const Floats6 &dx, const Floats6 &ddx,
+                            const In &R0, Out R, Out w, Out alpha) {
+    if (!sized(R0, 9) || R.size() != 9 || w.size() != 3 || alpha.size() != 3) return false;
+    const uvms::Vector3 phi(x[3], x[4], x[5]);
+    uvms::Vector3 wv, av;
+    uvms::angular_rates(phi, uvms::Vector3(dx[3], dx[4], dx[5]),
+                        uvms::Vector3(ddx[3], ddx[4], ddx[5]), wv, av);
+    Eigen::Map<uvms::Matrix3>(R.data()) =
+        uvms::so3_exp(phi) * Eigen::Map<const uvms::Matrix3>(R0.data());
+    Eigen::Map<uvms::Vector3>(w.data()) = wv;
+    Eigen::Map<uvms::Vector3>(alpha.data()) = av;
+    return true; }, "x"_a, "dx"_a, "ddx"_a, "R0"_a, "R"_a.noconvert(), "w"_a.noconvert(),
+    "alpha"_a.noconvert(),
+    "A tool move's rotation from ruckig's state (DOF 3-5: phi and its rates): R = "
+    "exp([phi]x) R0, w and alpha into the outputs; False when missized.");
 
   m.def("so3_log", [](const In &R) {
     uvms::Vector3 w = uvms::Vector3::Constant(kNaN);

@@ -1,6 +1,8 @@
 // The controllers' building blocks (control.hpp): vehicle kinematics (Eq. 1), the SO(3) error
 // of Eq. 62, the damped inverse (Eqs. 10, 58), Eq. 62's reference with its integral, Eq. 51,
-// and the soft joint limits + torque clamp every controller ends with. Eigen only.
+// the soft joint limits + torque clamp every controller ends with, the daemon's last clamp and
+// the arm's smallest singular value (docs/motion.md's "arm clear"). Eigen only.
+#include <Eigen/Eigenvalues>
 #include <cmath>
 #include <limits>
 
@@ -272,6 +274,34 @@ void nu_dot_eq51(const Data &data, const VectorRef &q_ddot, const Vector6 *tau_v
     llt.compute(data.Mh.topLeftCorner<6, 6>());
     nu_dot += llt.solve(*tau_v);
   }
+}
+
+// ------------------------------------------------------------------ the daemon's checks
+
+bool clamp_torque(const VectorRef &tau, const VectorRef &tau_max, VectorOut out) {
+  bool finite = true;
+  for (Eigen::Index i = 0; i < out.size(); ++i) {
+    double t = tau[i];
+    if (!std::isfinite(t)) {
+      finite = false;
+      t = 0.0;
+    }
+    out[i] = std::min(std::max(t, -tau_max[i]), tau_max[i]);
+  }
+  return finite;
+}
+
+double sigma_min(const StridedRef &A) {
+  using Small = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, 6, 6>;
+  const Eigen::Index k = std::min(A.rows(), A.cols());
+  if (k < 1 || k > 6) return std::numeric_limits<double>::quiet_NaN();
+  Small G;
+  if (A.cols() <= A.rows())
+    G.noalias() = A.transpose() * A;
+  else
+    G.noalias() = A * A.transpose();
+  Eigen::SelfAdjointEigenSolver<Small> eig(G, Eigen::EigenvaluesOnly);
+  return std::sqrt(std::max(eig.eigenvalues()[0], 0.0));
 }
 
 }  // namespace uvms

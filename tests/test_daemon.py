@@ -295,6 +295,73 @@ def test_non_finite_input_faults(cfg, model, where):
     assert np.isfinite(cmd.tau_m).all() and np.all(np.abs(cmd.tau_m) <= model.tau_max)
 
 
+@pytest.mark.parametrize("phase", [0, 1])  # a slow tick (a tick in pieces), a fast one (one call)
+def test_a_finite_message_that_overflows_the_estimate_faults_with_that_reason(cfg, model, phase):
+    """A finite but absurd velocity (1.5e308 m/s) makes the estimator's prediction overflow:
+    FAULT "non-finite vehicle estimate" (not a controller fault) on slow and fast ticks."""
+    rig = Rig(cfg, model).to_hold()
+    k = rig.tick
+    rig.run(until=lambda k: rig.i % cfg.loop.slow_every == phase)
+
+    def absurd(m, t):
+        m.vehicle.nu[0] = 1.5e308
+        m.vehicle.attitude_stamp = m.vehicle.position_stamp = t
+        return m
+
+    rig.mutate = absurd
+    cmd = rig.run(1)
+    assert k.mode is Mode.FAULT and k.fault_reason == "non-finite vehicle estimate"
+    assert np.isfinite(cmd.tau_m).all() and np.all(np.abs(cmd.tau_m) <= model.tau_max)
+
+
+def test_hold_entered_on_a_fast_tick_holds_the_tool_at_once(cfg, model):
+    """The tick that enters HOLD (a fast tick, not a slow one) anchors the hold where the tool
+    is: no tick from there on is far off or saturated (measured: 3.0 mm at most, 0 saturated;
+    an anchor delayed to the next slow tick tracks the old origin for up to 9 ticks)."""
+    for offset in range(1, 3):
+        rig = Rig(cfg, model)
+        while True:
+            rig.run(1)
+            if rig.tick.mode is Mode.WAIT_INPUTS and rig.i % cfg.loop.slow_every == offset - 1:
+                break
+        rig.run(until=lambda k: k.mode is Mode.HOLD)
+        rig.run(20)
+        k = rig.tick
+        assert k.ee_max < 0.01 and k.torque_saturated_ticks == 0, (offset, k.ee_max)
+
+
+def test_a_fault_reset_within_one_slow_period_still_captures_the_joint_hold(cfg, model):
+    """A one-tick fault (a joint stale) reset by ``hold`` at the next tick, both inside one slow
+    period (the reset's tick is a fast one): the reset enters the joint hold at once."""
+    rig = Rig(cfg, model).to_hold()
+    k = rig.tick
+    rig.run(until=lambda k: rig.i % cfg.loop.slow_every == 1)
+    rig.mutate = _stale_joint(2, 10**6)
+    rig.run(1)
+    assert k.mode is Mode.FAULT
+    rig.mutate = None
+    k.command({"kind": "mode", "mode": "hold", "id": 1})
+    rig.run(1)
+    assert k.mode is Mode.HOLD and k.hold_kind == "joint" and k.hold_reason == "fault reset"
+
+
+def test_the_slow_task_and_the_arm_check_run_every_slow_every_ticks(cfg, model):
+    """Over 100 ticks in HOLD the slow task runs once every ``loop.slow_every`` ticks, and a
+    joint limit that closes in on the arm is seen by the next slow tick: the joint hold."""
+    rig = Rig(cfg, model).to_hold()
+    k, slow = rig.tick, []
+    update_slow = k.step.law.update_slow
+    k.step.law.update_slow = lambda *a: (slow.append(rig.i), update_slow(*a))[1]
+    rig.run(100)
+    assert len(slow) in (100 // cfg.loop.slow_every, 100 // cfg.loop.slow_every + 1)
+    assert set(np.diff(slow)) == {cfg.loop.slow_every}
+    q_max = model.q_max.copy()
+    q_max[0] = k.meas.joints.q[0] + 0.01  # joint 0 now within the margin of its upper limit
+    k.model = dataclasses.replace(model, q_max=q_max)
+    rig.run(cfg.loop.slow_every)
+    assert k.hold_kind == "joint" and "arm not clear" in k.hold_reason
+
+
 def test_fault_is_latched_until_a_hold_command_with_healthy_inputs(cfg, model):
     rig = Rig(cfg, model).to_hold()
     k = rig.tick

@@ -196,10 +196,9 @@ def test_stop_ramp_follows_its_formula_at_every_tick(cfg, model):
     k.K_safe = np.full(model.n, loop.safe_damping)  # stiffer than the bound: a clearer blend
     law = k.step.law
     seen: dict[str, np.ndarray] = {}
-    update_fast = law.update_fast
+    update_fast, output = law.update_fast, law.output
 
-    def spy(t, est, ref, data):
-        out = update_fast(t, est, ref, data)
+    def seen_tau(out):
         seen["tau"] = np.clip(out.tau_m, -model.tau_max, model.tau_max)
         return out
 
@@ -207,7 +206,10 @@ def test_stop_ramp_follows_its_formula_at_every_tick(cfg, model):
         seen["qdot"] = meas.joints.qdot.copy()
         return meas
 
-    law.update_fast, rig.mutate = spy, capture
+    # the controller's torque, from a tick in pieces and from a one-call tick
+    law.update_fast = lambda t, est, ref, data: seen_tau(update_fast(t, est, ref, data))
+    law.output = lambda: seen_tau(output())
+    rig.mutate = capture
     k.request_stop("SIGTERM")
     stop, ramp_s_seen, safe_max = loop.stop, [], 0.0
     while True:

@@ -35,8 +35,9 @@ import numpy as np
 from ruckig import InputParameter, Result, Ruckig, RuckigError, Synchronization
 from ruckig import Trajectory as _Profile
 
-from .control.linalg import so3_exp, so3_log
+from .control.linalg import so3_log
 from .control.types import ToolReference
+from .model import _core
 
 _OK = (Result.Working, Result.Finished)
 _FLOOR = 0.25  # per-axis share of a limit, at least: an axis off the move's line may brake
@@ -137,39 +138,14 @@ class ToolLimits:
 Vec3 = Sequence[float]  # a three-vector: a list, a tuple or an array
 
 
-def _cross(u: Vec3, v: Vec3) -> tuple[float, float, float]:
-    return (u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0])
-
-
 def angular_rates(phi: Vec3, dphi: Vec3, ddphi: Vec3) -> tuple[Vec3, Vec3]:
     """The angular velocity and acceleration of ``R(t) = exp(phi(t)) R_0`` (NED axes):
     ``w = J_l phi_dot`` and ``alpha = J_l phi_ddot + (dJ_l/dt) phi_dot``. With ``J_l = I +
     a K + b K^2`` (``K = [phi]x``, ``a = (1 - cos t) / t^2``, ``b = (t - sin t) / t^3``,
     ``t = |phi|``) and ``[phi_dot]x phi_dot = 0``: ``(dJ_l/dt) phi_dot = (phi . phi_dot)
-    (a' K + b' K^2) phi_dot / t + b [phi_dot]x K phi_dot``. Floats, not numpy: three-vectors
-    cost less so, every tick of a move."""
-    theta2 = phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]
-    if theta2 < 1e-4:  # the series: the closed forms cancel catastrophically near 0
-        a = 0.5 - theta2 / 24.0 + theta2 * theta2 / 720.0
-        b = 1.0 / 6.0 - theta2 / 120.0 + theta2 * theta2 / 5040.0
-        a1 = -1.0 / 12.0 + theta2 / 180.0 - theta2 * theta2 / 6720.0
-        b1 = -1.0 / 60.0 + theta2 / 1260.0 - theta2 * theta2 / 60480.0
-    else:
-        t = math.sqrt(theta2)
-        c, s = math.cos(t), math.sin(t)
-        a, b = (1.0 - c) / theta2, (t - s) / (theta2 * t)
-        a1 = (t * s - 2.0 * (1.0 - c)) / (theta2 * theta2)  # a'(t) / t
-        b1 = ((1.0 - c) * t - 3.0 * (t - s)) / (theta2 * theta2 * t)  # b'(t) / t
-    Kd = _cross(phi, dphi)
-    KKd = _cross(phi, Kd)
-    Kdd = _cross(phi, ddphi)
-    KKdd = _cross(phi, Kdd)
-    rate = _cross(dphi, Kd)
-    p = phi[0] * dphi[0] + phi[1] * dphi[1] + phi[2] * dphi[2]
-    w = tuple(dphi[i] + a * Kd[i] + b * KKd[i] for i in range(3))
-    alpha = tuple(ddphi[i] + a * Kdd[i] + b * KKdd[i] + p * (a1 * Kd[i] + b1 * KKd[i])
-                  + b * rate[i] for i in range(3))
-    return w, alpha
+    (a' K + b' K^2) phi_dot / t + b [phi_dot]x K phi_dot`` (series below ``|phi|`` = 0.01,
+    where the closed forms cancel). The compiled ``cpp/motion.cpp``."""
+    return _core.angular_rates(phi, dphi, ddphi)
 
 
 def _turned(profile: _Profile) -> float:
@@ -253,9 +229,7 @@ class ToolMove:
         out.p[:] = x[:3]
         out.v[:] = dx[:3]
         out.a[:] = ddx[:3]
-        phi = x[3:]
-        out.R[:] = so3_exp(np.array(phi)) @ self.R0
-        out.w[:], out.alpha[:] = angular_rates(phi, dx[3:], ddx[3:])
+        _core.tool_rotation(x, dx, ddx, self.R0, out.R, out.w, out.alpha)  # exp(phi) R0, w, alpha
         return out
 
 

@@ -8,6 +8,12 @@ the arm holding the tool), so the state, the slow ticks and the saturations are 
 run; each tick and each plant step (:meth:`sim.plant.Plant.step`, 1 kHz) is timed on its own,
 in wall time (the figures of the contract) and in the thread's CPU time (``*_cpu_*``: what the
 tick costs when the machine is shared and the thread is preempted mid-tick).
+
+``daemon_tick_*``: the tick the daemon runs, :class:`~uvmsd.daemon.tick.DaemonTick` (the
+watchdogs, the modes, the reference of a mission, the estimate, the model, the controller and
+the checks and clamps around them), lock-step on the in-process simulated ODIN flying the
+``demo`` mission for the same ``seconds``: what the control thread spends per tick besides the
+backend's read and write.
 """
 
 from __future__ import annotations
@@ -75,6 +81,7 @@ def run(cfg: Any, scenario_name: str = "wave", seconds: float = 10.0) -> dict[st
     warm = min(100, ticks // 10)  # the first ticks warm caches and reset the controller
     tick, plant_stats = stats(tick_ns[warm:] / 1e3), stats(np.asarray(plant_ns[2 * warm :]) / 1e3)
     tick_cpu = stats(tick_cpu_ns[warm:] / 1e3)
+    daemon = stats(daemon_tick_ns(cfg, ticks)[5 * warm:] / 1e3)  # past the start-up modes
     return {
         "tick_median_us": tick["median_us"],
         "tick_p99_us": tick["p99_us"],
@@ -82,6 +89,8 @@ def run(cfg: Any, scenario_name: str = "wave", seconds: float = 10.0) -> dict[st
         "tick_cpu_p99_us": tick_cpu["p99_us"],
         "plant_step_median_us": plant_stats["median_us"],
         "plant_step_p99_us": plant_stats["p99_us"],
+        "daemon_tick_median_us": daemon["median_us"],
+        "daemon_tick_p99_us": daemon["p99_us"],
         "ticks": ticks - warm,
         "plant_steps": len(plant_ns) - 2 * warm,
         "scenario": scenario.name,
@@ -90,6 +99,30 @@ def run(cfg: Any, scenario_name: str = "wave", seconds: float = 10.0) -> dict[st
         "fast_rate_hz": cfg.loop.fast_rate_hz,
         "faults": step.law.fault_count,
     }
+
+
+def daemon_tick_ns(cfg: Any, ticks: int) -> np.ndarray:
+    """Wall time (ns) of each of ``ticks`` DaemonTick ticks on the ``demo`` mission, lock-step
+    on the config's plant (the backend's read and write not timed)."""
+    from ..daemon import DaemonTick, make_backend
+    from ..daemon.daemon import plan_of
+    from ..daemon.mission import load_mission
+
+    model = build_model(cfg.plant)
+    mission = load_mission("demo")
+    backend = make_backend(cfg, model, None, mission)
+    tick = DaemonTick(model, cfg.control, cfg.loop, plan_of(cfg, None, mission))
+    dt, clock, t = tick.dt, time.perf_counter_ns, 1000.0
+    out = np.empty(ticks)
+    with backend:
+        for i in range(ticks):
+            meas = backend.read(t, dt)
+            t0 = clock()
+            cmd = tick.tick(i, t, meas)
+            out[i] = clock() - t0
+            backend.write(t, dt, cmd)
+            t += dt
+    return out
 
 
 def add_arguments(parser: Any) -> None:
@@ -110,6 +143,7 @@ def main(args: Any, cfg: Any) -> int:
         f"tick ({r['controller']}, {r['task']}, {r['scenario']}): median {r['tick_median_us']} "
         f"µs, p99 {r['tick_p99_us']} µs over {r['ticks']} ticks (CPU time median "
         f"{r['tick_cpu_median_us']} µs, p99 {r['tick_cpu_p99_us']} µs); plant step median "
-        f"{r['plant_step_median_us']} µs, p99 {r['plant_step_p99_us']} µs"
+        f"{r['plant_step_median_us']} µs, p99 {r['plant_step_p99_us']} µs; the daemon's tick "
+        f"(demo mission) median {r['daemon_tick_median_us']} µs, p99 {r['daemon_tick_p99_us']} µs"
     )
     return 0

@@ -71,12 +71,12 @@ def arm_clear(model: UvmsModel, data: ModelData, q: np.ndarray, margin: float,
               min_sigma: float) -> str:
     """Why a tool-space hold is unsafe at ``q`` (rad), or ``""`` when the arm is clear: a joint
     within ``margin`` (rad) of a limit, or the smallest singular value of the tool Jacobian's
-    arm columns ``J_e,m`` (Eq. 8, ``data`` evaluated at ``q``) below ``min_sigma`` (not
-    real-time critical: one 6 x n SVD, ~20 us)."""
+    arm columns ``J_e,m`` (Eq. 8, ``data`` evaluated at ``q``) below ``min_sigma`` (every slow
+    tick: one compiled 6 x 6 eigenvalue problem, ~4 us; numpy's SVD took 20-130 us)."""
     near = np.flatnonzero((q - model.q_min < margin) | (model.q_max - q < margin))
     if near.size:
         return f"joints {near.tolist()} within {margin:g} rad of their limits"
-    sigma = float(np.linalg.svd(data.J_e[:, 6:], compute_uv=False)[-1])
+    sigma = _core.sigma_min(data.J_e[:, 6:])
     if not sigma >= min_sigma:
         return f"near a singularity (sigma_min {sigma:.3g} < {min_sigma:g})"
     return ""

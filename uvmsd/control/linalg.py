@@ -15,13 +15,13 @@ import numpy as np
 from uvmsd.model import _core
 
 _TWO_PI = 2.0 * math.pi
-_add = np.add.reduce
+_finite = _core.finite
 
 
 def finite(*arrays: np.ndarray) -> bool:
-    """True when every entry is finite (real-time: one reduction per array, ~0.7 us; a sum that
-    overflows, |x| ~ 1e308, also counts as non-finite)."""
-    return all(math.isfinite(_add(a, None)) for a in arrays)
+    """True when every entry is finite (real-time: one compiled sum per array, ~0.4 us; a sum
+    that overflows, |x| ~ 1e308, also counts as non-finite, silently)."""
+    return all(map(_finite, arrays))
 
 
 class TaskInverse:
@@ -82,13 +82,11 @@ def so3_log(R: np.ndarray) -> np.ndarray:
 
 
 def so3_exp(phi: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a rotation vector ``phi`` (rad): the SO(3) exp map (Rodrigues)."""
-    angle = float(np.linalg.norm(phi))
-    if angle < 1e-12:
-        return np.eye(3)
-    k = np.asarray(phi, dtype=float) / angle
-    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K)
+    """Rotation matrix of a rotation vector ``phi`` (rad): the SO(3) exp map (Rodrigues; the
+    compiled ``cpp/motion.cpp``)."""
+    R = np.empty((3, 3))
+    _core.so3_exp(np.asarray(phi, dtype=float).tolist(), R)
+    return R
 
 
 def orientation_error(R_d: np.ndarray, R: np.ndarray) -> np.ndarray:

@@ -149,22 +149,34 @@ class ControlStep:
         self.started = False
         return out
 
-    def __call__(self, t: float, meas: Measurements, ref: ToolReference, slow: bool,
-                 joint_age: float = 0.0, stale_position: bool = False,
-                 stale_attitude: bool = False) -> ControlOutput:
-        """One tick: estimate, evaluate, control (real-time; never raises for bad inputs);
-        a stale vehicle state turns u_slow off."""
-        stale = stale_position or stale_attitude or self._stale[0] or self._stale[1]
-        if not (self._fused and not stale):
-            est = self.estimate = self.state(t, meas, joint_age, stale_position, stale_attitude)
-            self.evaluate(est)
-            return self.control(t, est, ref, slow, stale_position or stale_attitude)
+    @property
+    def fusable(self) -> bool:
+        """A tick with a fresh vehicle state can be one compiled call (:meth:`fused`): the
+        compiled two-time-scale law without the reaction feed-forward, and no part of the
+        vehicle state held at the last tick (its rejoin is decided in :meth:`state`)."""
+        return self._fused and not (self._stale[0] or self._stale[1])
+
+    def fused(self, t: float, meas: Measurements, ref: ToolReference, slow: bool,
+              joint_age: float = 0.0) -> ControlOutput:
+        """One tick in one compiled call (``fusable``, the vehicle state fresh): estimate,
+        evaluate, slow and fast task (``cpp/step.cpp``); ``estimate`` is built on access."""
         joints, v = meas.joints, meas.vehicle
         self.rejoin_step[:] = 0.0
         self.core.tick(t, v.eta, v.nu, v.attitude_stamp, v.position_stamp, joints.q, joints.qdot,
                        ref.p, ref.R, ref.v, ref.w, ref.a, ref.alpha, slow)
         self._lazy = (joints.q, joints.qdot, joint_age)
         return self.law.output()
+
+    def __call__(self, t: float, meas: Measurements, ref: ToolReference, slow: bool,
+                 joint_age: float = 0.0, stale_position: bool = False,
+                 stale_attitude: bool = False) -> ControlOutput:
+        """One tick: estimate, evaluate, control (real-time; never raises for bad inputs);
+        a stale vehicle state turns u_slow off."""
+        if self.fusable and not (stale_position or stale_attitude):
+            return self.fused(t, meas, ref, slow, joint_age)
+        est = self.estimate = self.state(t, meas, joint_age, stale_position, stale_attitude)
+        self.evaluate(est)
+        return self.control(t, est, ref, slow, stale_position or stale_attitude)
 
 
 _PARTS = (slice(0, 3), slice(3, 6))  # position, attitude of eta (and their rates in nu)

@@ -98,7 +98,9 @@ def make_backend(cfg: Any, model: Any, scenario: Any = None, mission: Mission | 
     return SimBackend(model, options, eta0, q0)
 
 
-def _plan(cfg: Any, scenario: Any, mission: Mission | None) -> Plan | None:
+def plan_of(cfg: Any, scenario: Any, mission: Mission | None) -> Plan | None:
+    """What the tick starts when its inputs are ready: the scenario's reference or the
+    mission's passes from the tool's pose then, or None."""
     if scenario is not None:
         from ..scenario import trajectory
 
@@ -158,7 +160,7 @@ class Daemon:
             raise UvmsError(f"posture {start!r}: not in the config's postures "
                             f"({', '.join(sorted(known))})")
         self.backend = backend or make_backend(cfg, self.model, scenario, mission)
-        self.tick = DaemonTick(self.model, settings, cfg.loop, _plan(cfg, scenario, mission),
+        self.tick = DaemonTick(self.model, settings, cfg.loop, plan_of(cfg, scenario, mission),
                                exit_when_done=exit_when_done, stop_after=duration,
                                postures=known, start_posture=start)
         self.scenario, self.mission = scenario, mission

@@ -14,20 +14,14 @@ import itertools
 
 import numpy as np
 
-from uvmsd.model import ModelData, UvmsModel, configuration, evaluate
+from uvmsd.model import ModelData, UvmsModel, _core, configuration, evaluate
 
 
 def clamp_torque(tau: np.ndarray, tau_max: np.ndarray, out: np.ndarray) -> bool:
-    """``out = clip(tau, -tau_max, tau_max)`` with every non-finite entry set to 0 (N m).
-
-    Returns True when ``tau`` was entirely finite (real-time: no allocation beyond numpy's
-    scalar temporaries)."""
-    np.copyto(out, tau)
-    finite = bool(np.isfinite(out).all())
-    if not finite:
-        out[~np.isfinite(out)] = 0.0
-    np.clip(out, -tau_max, tau_max, out=out)
-    return finite
+    """``out = clip(tau, -tau_max, tau_max)`` with every non-finite entry set to 0 (N m); a
+    ``tau`` of the wrong size gives all zeros. Returns True when ``tau`` was entirely finite
+    (real-time: one compiled call, no allocation)."""
+    return _core.clamp_torque(tau, tau_max, out)
 
 
 #: ``K dt / I`` of the damping safe action at most. The damper acts on a velocity measured a

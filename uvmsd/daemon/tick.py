@@ -36,7 +36,7 @@ from ..control.joint_hold import JointHoldLaw, arm_clear
 from ..control.reach import Reach
 from ..control.settings import ControlSettings
 from ..control.step import ControlStep, finite
-from ..control.types import StateEstimate, ToolReference
+from ..control.types import ControlOutput, StateEstimate, ToolReference
 from ..model import ModelData, UvmsModel
 from ..trajectory import (
     Hold,
@@ -300,6 +300,12 @@ class DaemonTick:
             self.degraded_ticks += 1
         step = self.step
         joint_age = float(self._age.max())
+        block = i // self.slow_every
+        slow = block != self._last_slow
+        if not (slow or degraded or self.joints or self._capture) and step.fusable \
+                and meas.vehicle.resets == self._vehicle_resets:
+            # nothing to decide between the estimate, the model and the fast task: one call
+            return self._control_fused(t, meas, joint_age)
         est = step.state(t, meas, joint_age, self._stale_position, self._stale_attitude)
         step.estimate = est
         if step.estimator.rejected != self._rejected:
@@ -320,8 +326,6 @@ class DaemonTick:
         data = step.evaluate(est)
         if self._capture:  # entering HOLD
             self._on_capture(t, est, data)
-        block = i // self.slow_every
-        slow = block != self._last_slow
         self._last_slow = block
         if slow and not self.joints and self.modes.mode is not Mode.STOPPING:
             why = arm_clear(self.model, data, est.q, 0.5 * self.settings.joint_position_margin,
@@ -333,15 +337,48 @@ class DaemonTick:
             return self._control_joints(t, est, data)
         return self._control_tool(t, est, data, slow, degraded)
 
+    def _control_fused(self, t: float, meas: Measurements, joint_age: float) -> bool:
+        """A fast tick of the tool-space controller in one compiled call (real-time): the
+        checks of :meth:`_control` on the estimate come after it, a fault discarding its
+        output."""
+        step = self.step
+        ref = self._reference(t)
+        if ref is None:
+            return False
+        out = step.fused(t, meas, ref, False, joint_age)
+        if step.estimator.rejected != self._rejected:
+            self._rejected = step.estimator.rejected
+            self.flags |= Flag.NON_FINITE
+            return self._fault(t, "non-finite vehicle measurement")
+        eta = step.estimator.eta
+        if not finite(eta, step.estimator.nu):
+            self.flags |= Flag.NON_FINITE
+            return self._fault(t, "non-finite vehicle estimate")
+        return self._tool_output(t, out, ref, eta, step.data, False)
+
+    def _reference(self, t: float) -> ToolReference | None:
+        """The tool reference at ``t``, or None after the fault of a non-finite one."""
+        ref = self.path.sample(t, self.ref)
+        if not finite(ref.p, ref.R, ref.v, ref.a):
+            self.flags |= Flag.NON_FINITE
+            self._fault(t, "non-finite reference")
+            return None
+        return ref
+
     def _control_tool(self, t: float, est: StateEstimate, data: ModelData, slow: bool,
                       degraded: bool) -> bool:
         """The tool-space controller on the tool reference (real-time)."""
+        ref = self._reference(t)
+        if ref is None:
+            return False
+        out = self.step.control(t, est, ref, slow, degraded)
+        return self._tool_output(t, out, ref, est.eta, data, slow)
+
+    def _tool_output(self, t: float, out: ControlOutput, ref: ToolReference, eta: np.ndarray,
+                     data: ModelData, slow: bool) -> bool:
+        """The tool-space controller's output to the command, the tracking error against
+        ``ref`` and the abort check (real-time); ``eta`` is the tick's vehicle estimate."""
         step = self.step
-        ref = self.path.sample(t, self.ref)
-        if not (finite(ref.p) and finite(ref.R) and finite(ref.v) and finite(ref.a)):
-            self.flags |= Flag.NON_FINITE
-            return self._fault(t, "non-finite reference")
-        out = step.control(t, est, ref, slow, degraded)
         if out.fault:
             self.flags |= Flag.CONTROLLER_FAULT
             return self._fault(t, f"controller: {step.law.last_fault}")
@@ -371,9 +408,9 @@ class DaemonTick:
         self.ee_count += 1
         if e > self.ee_max:
             self.ee_max = e
-        self._drift(est)
+        self._drift(eta)
         if (e > self.loop.motion.abort_error and self.modes.mode is Mode.TRACK):
-            self._abort(t, est, data, f"tool error {1e3 * e:.0f} mm beyond "
+            self._abort(t, step.estimate, data, f"tool error {1e3 * e:.0f} mm beyond "
                         "loop.motion.abort_error")
         return True
 
@@ -402,7 +439,7 @@ class DaemonTick:
         self.ref.p[:] = data.p_e
         self.ref.R[:] = data.R_e
         self.ee_error = math.nan  # no tool reference under the joint law
-        self._drift(est)
+        self._drift(est.eta)
         if self._then == "retry" and _still(est):  # a homing move aborted: once more
             self._then = ""
             self._start_plan(t, est, data)
@@ -412,8 +449,8 @@ class DaemonTick:
                         f"reference {jr.q[j]:.2f}) beyond loop.motion.abort_joint_error")
         return True
 
-    def _drift(self, est: StateEstimate) -> None:
-        d = est.eta[:3] - self.eta_start[:3]
+    def _drift(self, eta: np.ndarray) -> None:
+        d = eta[:3] - self.eta_start[:3]
         self.drift = math.sqrt(float(d @ d))
         if self.drift > self.drift_max:
             self.drift_max = self.drift

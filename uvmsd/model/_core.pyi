@@ -2,6 +2,7 @@
 The compiled core of uvmsd: the UVMS model (Eqs. 25, 36-47, 53) and the plant's integrator on Pinocchio.
 """
 
+from collections.abc import Sequence
 from typing import Annotated
 
 import numpy
@@ -603,6 +604,30 @@ class TaskIntegral:
 
     @property
     def limit(self) -> float: ...
+
+def clamp_torque(tau: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu', writable=False)], tau_max: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu', writable=False)], out: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu')]) -> bool:
+    """
+    out = clip(tau, -tau_max, tau_max), non-finite entries 0 (missized: all 0); True when tau was entirely finite.
+    """
+
+def finite(a: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu', writable=False)]) -> bool:
+    """True when every entry of a is finite."""
+
+def sigma_min(A: Annotated[NDArray[numpy.float64], dict(shape=(None, None), device='cpu', writable=False)]) -> float:
+    """The smallest singular value of A (min(rows, cols) in 1..6, else NaN)."""
+
+def so3_exp(phi: Sequence[float], out: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu')]) -> bool:
+    """The rotation matrix exp([phi]x) (SO(3) exp, Rodrigues) into out (3x3)."""
+
+def angular_rates(phi: Sequence[float], dphi: Sequence[float], ddphi: Sequence[float]) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """
+    The angular velocity and acceleration (w, alpha) of R(t) = exp([phi(t)]x) R_0, NED axes.
+    """
+
+def tool_rotation(x: Sequence[float], dx: Sequence[float], ddx: Sequence[float], R0: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu', writable=False)], R: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu')], w: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu')], alpha: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu')]) -> bool:
+    """
+    A tool move's rotation from ruckig's state (DOF 3-5: phi and its rates): R = exp([phi]x) R0, w and alpha into the outputs; False when missized.
+    """
 
 def so3_log(R: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu', writable=False)]) -> tuple[float, float, float]:
     """The rotation vector theta * axis of R (SO(3) log, theta in [0, pi])."""
