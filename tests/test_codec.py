@@ -26,6 +26,7 @@ from drivers.can import (
     encode_reply,
     float_to_uint,
     frame_bits,
+    socketcand_ascii,
     uint_to_float,
 )
 from uvmsd.cli import DEFAULT_CONFIG
@@ -114,6 +115,16 @@ def test_torque_frames_are_encode_commands_byte_for_byte(tau):
         corner.prepare(np.array([float(raw)]))
         assert bytes(corner.data(0)) == encode_command(_TORQUE_RANGES[-1], 0, 0, 0, 0, raw)
         assert bytes(corner.data(0)) not in SPECIAL_FRAMES
+
+
+@given(st.integers(0, 0x1FFFFFFF), st.booleans(), st.binary(max_size=8))
+def test_socketcand_ascii_is_python_cans_character_for_character(ident, extended, data):
+    import can
+    from can.interfaces.socketcand.socketcand import convert_can_message_to_ascii_message
+
+    msg = can.Message(arbitration_id=ident if extended else ident & 0x7FF, data=data,
+                      is_extended_id=extended)
+    assert socketcand_ascii(msg) == convert_can_message_to_ascii_message(msg)
 
 
 def test_frame_bits():
