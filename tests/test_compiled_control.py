@@ -284,3 +284,55 @@ def test_the_estimator_is_eq_1_between_messages(model):
     est.update(0.0, m, q, q)
     e = est.update(1e-3, m, q, q)
     np.testing.assert_allclose(e.eta, eta + J_v(eta) @ nu * 1e-3, rtol=1e-12)
+
+
+def test_the_daemons_compiled_checks_are_numpys():
+    """``finite``, ``clamp_torque`` and ``sigma_min`` (the daemon's per-tick checks) against
+    numpy: a sum that overflows counts as non-finite; non-finite torques become 0, the rest is
+    clipped, a missized one gives zeros; the smallest singular value of 6 x n blocks (n = 1..9,
+    strided views of a wider Jacobian as the tick passes them) to 1e-9 relative, NaN when it
+    cannot be computed (an empty block or both sides beyond 6)."""
+    assert _core.finite(np.ones(6)) and _core.finite(np.eye(3))
+    assert _core.finite(np.zeros((6, 12))[:, 6:])  # a strided view
+    for bad in (np.nan, np.inf, -np.inf):
+        assert not _core.finite(np.array([0.0, bad, 1.0]))
+    assert not _core.finite(np.array([1e308, 1e308]))
+    tau_max, out = np.array([1.0, 2.0, 3.0, 4.0]), np.empty(4)
+    assert not _core.clamp_torque(np.array([np.nan, -5.0, 2.5, np.inf]), tau_max, out)
+    np.testing.assert_array_equal(out, [0.0, -2.0, 2.5, 0.0])
+    assert _core.clamp_torque(np.array([0.5, -1.0, 9.0, -9.0]), tau_max, out)
+    np.testing.assert_array_equal(out, [0.5, -1.0, 3.0, -4.0])
+    assert not _core.clamp_torque(np.ones(3), tau_max, out) and not out.any()
+    rng = np.random.default_rng(3)
+    for n in range(1, 10):
+        J = rng.normal(size=(6, 6 + n))
+        for A in (J[:, 6:], J[:, 6:].T):
+            expected = np.linalg.svd(A, compute_uv=False)[-1]
+            assert abs(_core.sigma_min(A) - expected) <= 1e-9 * max(expected, 1.0), (n, A.shape)
+    assert np.isnan(_core.sigma_min(np.zeros((6, 0))))
+    assert np.isnan(_core.sigma_min(np.zeros((7, 7))))
+    assert not _core.sigma_min(np.full((6, 6), np.nan)) >= 0.0  # NaN: "near a singularity"
+
+
+def test_a_tool_moves_compiled_rotation_is_exp_and_the_angular_rates():
+    """``tool_rotation`` (ToolMove.sample's one call) is ``R = exp([phi]x) R0`` by Rodrigues'
+    closed form and ``(w, alpha)`` of ``angular_rates``, at random rotations down to 1e-9 rad
+    (the series) and up to pi; missized outputs: False, nothing written."""
+    rng = np.random.default_rng(4)
+    R0 = pin.rpy.rpyToMatrix(0.3, -0.2, 0.1)
+    R, w, alpha = np.empty((3, 3)), np.empty(3), np.empty(3)
+    for _ in range(200):
+        phi = rng.normal(size=3)
+        phi *= 10 ** rng.uniform(-9, np.log10(np.pi)) / np.linalg.norm(phi)
+        x = [0.0, 0.0, 0.0, *phi]
+        dx = [0.0, 0.0, 0.0, *rng.normal(size=3)]
+        ddx = [0.0, 0.0, 0.0, *rng.normal(size=3)]
+        assert _core.tool_rotation(x, dx, ddx, R0, R, w, alpha)
+        t = np.linalg.norm(phi)
+        K = np.array([[0, -phi[2], phi[1]], [phi[2], 0, -phi[0]], [-phi[1], phi[0], 0]])
+        exp = np.eye(3) + np.sin(t) / t * K + (1 - np.cos(t)) / t**2 * K @ K
+        np.testing.assert_allclose(R, exp @ R0, rtol=0, atol=1e-12)
+        w_e, a_e = _core.angular_rates(x[3:], dx[3:], ddx[3:])
+        np.testing.assert_array_equal(w, w_e)
+        np.testing.assert_array_equal(alpha, a_e)
+    assert not _core.tool_rotation(x, dx, ddx, R0, np.empty(8), w, alpha)
