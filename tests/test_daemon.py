@@ -655,3 +655,37 @@ def test_the_u_slow_gate_switching_is_an_event(cfg, model):
     (event,) = gate_events(dataclasses.replace(cfg.control, u_slow_gate_on=0.0,
                                                u_slow_gate_off=0.0))
     assert event[2]["active"] is True and 0.0 < event[2]["margin_m_per_rad"] < 0.05
+
+
+@pytest.mark.parametrize("phase", [0, 1, "degraded"])  # a slow tick, a fast one, DEGRADED
+def test_the_record_of_a_tick_carries_its_estimate_and_state(cfg, model, phase):
+    """``fill`` writes the tick's own vehicle estimate (eta, nu: the estimator's after a
+    one-call tick, with the held parts after a DEGRADED one), joints, torques and poses."""
+    from uvmsd.telemetry.encode import state_dtype
+
+    rig = Rig(cfg, model).to_hold()
+    k = rig.tick
+    k.command({"kind": "target", "p": (k.ref.p + 0.05).tolist(), "R": k.ref.R.tolist()})
+    if phase == "degraded":  # the position stale: held, its velocity taken as zero
+        rig.run(100)
+
+        def stale_position(m, t):
+            m.vehicle.position_stamp = t - 2 * cfg.loop.watchdog.vehicle_timeout_s
+            return m
+
+        rig.mutate = stale_position
+        rig.run(5)
+        assert k.flags & Flag.DEGRADED and np.all(k.step.estimator.nu[:3] != 0.0)
+    else:
+        rig.run(until=lambda k: k.mode is Mode.TRACK
+                and rig.i % cfg.loop.slow_every == phase + 1)
+    rec = np.zeros(1, state_dtype(model.n))[0]
+    k.fill(rec, 1.0, 2.0)
+    est = k.step.estimate
+    np.testing.assert_array_equal(rec["eta"], est.eta)
+    np.testing.assert_array_equal(rec["nu"], est.nu)
+    assert np.any(rec["nu"] != 0.0) and not np.array_equal(rec["eta"], rec["nu"])
+    np.testing.assert_array_equal(rec["q"], k.meas.joints.q)
+    np.testing.assert_array_equal(rec["tau_m"], k.tau)
+    np.testing.assert_array_equal(rec["p_d"], k.ref.p)
+    assert rec["mode"] == int(Mode.TRACK) and rec["compute_us"] == 2.0

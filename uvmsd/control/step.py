@@ -76,6 +76,15 @@ class ControlStep:
     def estimate(self, est: StateEstimate | None) -> None:
         self._estimate, self._lazy = est, None
 
+    def vehicle(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The last tick's vehicle estimate ``(eta, nu)`` without building ``estimate`` (a
+        one-call tick's is the estimator's: no part of it was held); None before the first."""
+        if self._lazy is not None:
+            return self.estimator.eta, self.estimator.nu
+        if self._estimate is None:
+            return None
+        return self._estimate.eta, self._estimate.nu
+
     @property
     def started(self) -> bool:
         """The controller was reset at the first estimate of this run."""

@@ -474,7 +474,7 @@ class DaemonTick:
             return
         follow = getattr(self.path, "follow", None)
         if follow is not None:  # a mission anchored to the vehicle takes its drift per pass
-            follow(self.step.estimate.eta[:3] - self._plan_origin)
+            follow(self.step.vehicle()[0][:3] - self._plan_origin)
         if t >= getattr(self.path, "end", math.inf):
             self._go(Mode.HOLD, t, "trajectory done")
             if self.exit_when_done:
@@ -831,10 +831,9 @@ class DaemonTick:
         rec["t"] = self.t
         rec["mode"] = int(self.modes.mode)
         rec["flags"] = int(self.flags)
-        est, data, meas = self.step.estimate, self.step.data, self.meas
-        if est is not None:
-            rec["eta"] = est.eta
-            rec["nu"] = est.nu
+        vehicle, data, meas = self.step.vehicle(), self.step.data, self.meas
+        if vehicle is not None:
+            rec["eta"], rec["nu"] = vehicle
         if meas is not None:
             rec["q"] = meas.joints.q
             rec["qdot"] = meas.joints.qdot
