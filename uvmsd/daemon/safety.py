@@ -36,7 +36,7 @@ _STEPS = (0.8, 0.4, 0.2, 0.1, 0.05, 0.02)  # rad, the coordinate search's steps
 @functools.lru_cache(maxsize=8)
 def least_inertia(model: UvmsModel) -> np.ndarray:
     """Each joint's least ``M*_jj`` (Eq. 53, kg m^2) within the joint limits: the least of
-    sampled postures, refined by a coordinate search from there (~25 ms once per model)."""
+    sampled postures, refined by a coordinate search from there (~0.2 s once per model)."""
     data, mu, n = ModelData(model), np.zeros(model.nv), model.n
 
     def diag(q: np.ndarray) -> np.ndarray:
@@ -45,22 +45,21 @@ def least_inertia(model: UvmsModel) -> np.ndarray:
 
     qs = np.random.default_rng(0).uniform(model.q_min, model.q_max, (_SAMPLES, n))
     I = np.array([diag(q) for q in qs])
-    least = np.full(n, np.inf)
-    for j, start in itertools.product(range(n), range(_STARTS)):
-        i = np.argsort(I[:, j])[start]
-        q, best = qs[i].copy(), I[i, j]
+    def search(j: int, q: np.ndarray, best: float) -> float:
         for step in _STEPS:
             better = True
             while better:
                 better = False
-                for k in range(n):
-                    for s in (step, -step):
-                        trial = q.copy()
-                        trial[k] = np.clip(q[k] + s, model.q_min[k], model.q_max[k])
-                        value = diag(trial)[j]
-                        if value < best:
-                            q, best, better = trial, value, True
-        least[j] = min(least[j], best)
+                for k, s in itertools.product(range(n), (step, -step)):
+                    trial = q.copy()
+                    trial[k] = np.clip(q[k] + s, model.q_min[k], model.q_max[k])
+                    value = diag(trial)[j]
+                    if value < best:
+                        q, best, better = trial, value, True
+        return best
+
+    least = np.array([min(search(j, qs[i], I[i, j]) for i in np.argsort(I[:, j])[:_STARTS])
+                      for j in range(n)])
     least.flags.writeable = False
     return least
 

@@ -245,7 +245,7 @@ class DaemonTick:
         np.subtract(t, joints.stamp, out=self._age)
         np.less_equal(self._age, w.joint_timeout_ticks * self.dt, out=self._fresh)  # nan: stale
         joints_fresh = bool(self._fresh.all())
-        joints_finite = finite(joints.q) and finite(joints.qdot)
+        joints_finite = finite(joints.q, joints.qdot)
         # nan stamps (never) compare False: stale
         self._stale_attitude = not t - vehicle.attitude_stamp <= w.vehicle_timeout_s
         self._stale_position = not t - vehicle.position_stamp <= w.vehicle_timeout_s
@@ -308,13 +308,8 @@ class DaemonTick:
             return self._control_fused(t, meas, joint_age)
         est = step.state(t, meas, joint_age, self._stale_position, self._stale_attitude)
         step.estimate = est
-        if step.estimator.rejected != self._rejected:
-            self._rejected = step.estimator.rejected
-            self.flags |= Flag.NON_FINITE
-            return self._fault(t, "non-finite vehicle measurement")
-        if not (finite(est.eta) and finite(est.nu)):
-            self.flags |= Flag.NON_FINITE
-            return self._fault(t, "non-finite vehicle estimate")
+        if not self._estimate_ok(t, est.eta, est.nu):
+            return False
         resets = meas.vehicle.resets
         rejoin = step.rejoin_step
         if resets != self._vehicle_resets or rejoin[0] > REJOIN_M or rejoin[1] > REJOIN_RAD:
@@ -346,15 +341,23 @@ class DaemonTick:
         if ref is None:
             return False
         out = step.fused(t, meas, ref, False, joint_age)
-        if step.estimator.rejected != self._rejected:
-            self._rejected = step.estimator.rejected
+        eta = step.estimator.eta
+        if not self._estimate_ok(t, eta, step.estimator.nu):
+            return False
+        return self._tool_output(t, out, ref, eta, step.data, False)
+
+    def _estimate_ok(self, t: float, eta: np.ndarray, nu: np.ndarray) -> bool:
+        """False after the fault of a non-finite vehicle message (the estimator rejected one
+        this tick) or a non-finite estimate ``(eta, nu)`` (real-time)."""
+        rejected = self.step.estimator.rejected
+        if rejected != self._rejected:
+            self._rejected = rejected
             self.flags |= Flag.NON_FINITE
             return self._fault(t, "non-finite vehicle measurement")
-        eta = step.estimator.eta
-        if not finite(eta, step.estimator.nu):
+        if not finite(eta, nu):
             self.flags |= Flag.NON_FINITE
             return self._fault(t, "non-finite vehicle estimate")
-        return self._tool_output(t, out, ref, eta, step.data, False)
+        return True
 
     def _reference(self, t: float) -> ToolReference | None:
         """The tool reference at ``t``, or None after the fault of a non-finite one."""
