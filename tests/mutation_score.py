@@ -15,7 +15,7 @@ from collections import Counter, defaultdict
 
 CODEC = re.compile(r"drivers\.can\.x(ǁJointRanges|ǁBusLoad|_float_to_uint|_uint_to_float|"
                    r"_encode_|_decode_|_frame_bits|_bus_loads|_check_bus_load|__dbc_signal|"
-                   r"_dbc_text)")
+                   r"_dbc_text|_socketcand_ascii|ǁTorqueFrames)")
 KILLED = {"killed", "timeout"}
 
 

@@ -311,6 +311,7 @@ def test_a_finite_message_that_overflows_the_estimate_faults_with_that_reason(cf
     rig.mutate = absurd
     cmd = rig.run(1)
     assert k.mode is Mode.FAULT and k.fault_reason == "non-finite vehicle estimate"
+    assert [(t, e) for t, e, _ in k.events][-1] == (k.t, "fault")  # told at this tick
     assert np.isfinite(cmd.tau_m).all() and np.all(np.abs(cmd.tau_m) <= model.tau_max)
 
 
@@ -657,12 +658,14 @@ def test_the_u_slow_gate_switching_is_an_event(cfg, model):
     assert event[2]["active"] is True and 0.0 < event[2]["margin_m_per_rad"] < 0.05
 
 
-@pytest.mark.parametrize("phase", [0, 1, "degraded"])  # a slow tick, a fast one, DEGRADED
-def test_the_record_of_a_tick_carries_its_estimate_and_state(cfg, model, phase):
+@pytest.mark.parametrize("phase", [0, 1, "degraded", "thrusters"])  # slow, fast, DEGRADED,
+def test_the_record_of_a_tick_carries_its_estimate_and_state(cfg, model, phase):  # P-controlled
     """``fill`` writes the tick's own vehicle estimate (eta, nu: the estimator's after a
     one-call tick, with the held parts after a DEGRADED one), joints, torques and poses."""
     from uvmsd.telemetry.encode import state_dtype
 
+    if phase == "thrusters":
+        cfg = dataclasses.replace(cfg, control=dataclasses.replace(cfg.control, K_v=(50.0,) * 6))
     rig = Rig(cfg, model).to_hold()
     k = rig.tick
     k.command({"kind": "target", "p": (k.ref.p + 0.05).tolist(), "R": k.ref.R.tolist()})
@@ -678,14 +681,19 @@ def test_the_record_of_a_tick_carries_its_estimate_and_state(cfg, model, phase):
         assert k.flags & Flag.DEGRADED and np.all(k.step.estimator.nu[:3] != 0.0)
     else:
         rig.run(until=lambda k: k.mode is Mode.TRACK
-                and rig.i % cfg.loop.slow_every == phase + 1)
+                and rig.i % cfg.loop.slow_every == (phase if phase != "thrusters" else 1) + 1)
     rec = np.zeros(1, state_dtype(model.n))[0]
     k.fill(rec, 1.0, 2.0)
-    est = k.step.estimate
+    est, data = k.step.estimate, k.step.data
     np.testing.assert_array_equal(rec["eta"], est.eta)
     np.testing.assert_array_equal(rec["nu"], est.nu)
     assert np.any(rec["nu"] != 0.0) and not np.array_equal(rec["eta"], rec["nu"])
-    np.testing.assert_array_equal(rec["q"], k.meas.joints.q)
-    np.testing.assert_array_equal(rec["tau_m"], k.tau)
-    np.testing.assert_array_equal(rec["p_d"], k.ref.p)
-    assert rec["mode"] == int(Mode.TRACK) and rec["compute_us"] == 2.0
+    for name, value in (("q", k.meas.joints.q), ("qdot", k.meas.joints.qdot), ("tau_m", k.tau),
+                        ("p_e", data.p_e), ("R_e", data.R_e.reshape(9)), ("p_d", k.ref.p),
+                        ("R_d", k.ref.R.reshape(9)), ("u_slow", k.step.law.u_slow)):
+        np.testing.assert_array_equal(rec[name], value, err_msg=name)
+    np.testing.assert_array_equal(rec["tau_v"], 0.0 if phase != "thrusters" else k.tau_v)
+    assert phase != "thrusters" or np.abs(rec["tau_v"]).max() > 0.0
+    assert np.abs(rec["qdot"]).max() > 0.0
+    assert rec["t"] == k.t and rec["flags"] == int(k.flags) and rec["ee_error"] == k.ee_error
+    assert rec["mode"] == int(Mode.TRACK) and rec["wake_us"] == 1.0 and rec["compute_us"] == 2.0

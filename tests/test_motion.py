@@ -438,7 +438,7 @@ def test_the_brake_asks_no_joint_for_more_than_its_share_and_no_more_than_the_ca
     data = ModelData(model)
     rng = np.random.default_rng(7)
     share = cfg.loop.joint_hold.brake_share
-    capped = coupled = checked = 0
+    capped = coupled = checked = scaled = 0
     for _ in range(300):
         q = rng.uniform(model.q_min, model.q_max)
         qdot = rng.uniform(-2.0, 2.0, model.n)
@@ -450,6 +450,10 @@ def test_the_brake_asks_no_joint_for_more_than_its_share_and_no_more_than_the_ca
         brake = tick._brake(0.0, SimpleNamespace(q=q, qdot=qdot), data)
         a = np.abs(brake.a)
         assert np.all(a >= BRAKE_MIN * (1 - 1e-12)) and np.all(a <= BRAKE_MAX * (1 + 1e-12))
+        # one scale-down for all: each joint above the floor at the same share of its own
+        ratio, free = a / np.clip(diagonal, BRAKE_MIN, BRAKE_MAX), a > BRAKE_MIN * (1 + 1e-9)
+        assert np.all(ratio <= 1 + 1e-12) and (np.ptp(ratio[free]) < 1e-9 if free.any() else 1)
+        scaled += bool(free.any() and ratio[free][0] < 1 - 1e-9)
         capped += bool(np.any(diagonal > BRAKE_MAX))
         demand = np.abs(data.M_star @ brake.a)
         if np.all(a > BRAKE_MIN * (1 + 1e-9)):
@@ -459,8 +463,9 @@ def test_the_brake_asks_no_joint_for_more_than_its_share_and_no_more_than_the_ca
                                    @ np.minimum(diagonal, BRAKE_MAX) > budget))
             assert np.all(demand <= budget * (1 + 1e-9)), (demand / budget, a)
     # measured: the cap binds in 300 of 300 states (a light wrist), the coupling would push a
-    # joint past its share in 194, the floor leaves all 300 checked
-    assert capped > 100 and coupled > 65 and checked > 100, (capped, coupled, checked)
+    # joint past its share in 194, the floor leaves all 300 checked, 107 are scaled down
+    assert capped > 100 and coupled > 65 and checked > 100 and scaled > 35, (
+        capped, coupled, checked, scaled)
 
 
 def test_the_brake_plans_from_velocities_within_the_joint_limits(cfg, model):
@@ -473,11 +478,12 @@ def test_the_brake_plans_from_velocities_within_the_joint_limits(cfg, model):
 
     tick, data = Rig(cfg, model).tick, ModelData(model)
     q = np.array(cfg.postures["home"], float)
-    qdot = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 10.0])
+    qdot = np.array([0.0, 0.5, -0.5, 0.0, -10.0, 10.0])
     evaluate(model, data, configuration(np.zeros(6), q), np.concatenate((np.zeros(6), qdot)))
     brake = tick._brake(0.0, SimpleNamespace(q=q, qdot=qdot), data)
     a = np.abs(brake.a[5])
-    assert brake.qdot0[5] == model.qdot_max[5]
+    np.testing.assert_array_equal(brake.qdot0, np.r_[qdot[:4], -model.qdot_max[4],
+                                                     model.qdot_max[5]])
     assert abs(brake.q[5] - q[5]) <= model.qdot_max[5] ** 2 / (2 * a) + 1e-12 < 2.5
 
 

@@ -24,14 +24,13 @@ MODES: tuple[str, ...] = ("hold", "track", "stop", "home", "stow", "posture")
 @dataclass(frozen=True)
 class TargetCommand:
     """Move the tool to ``(p, R)`` (NED, m; NED <- tool) within ``loop.motion``, lasting at
-    least ``duration`` s. ``q`` is the posture the reachability check found (rad)."""
+    least ``duration`` s."""
 
     id: Any
     p: np.ndarray
     R: np.ndarray
     duration: float
     raw: Any
-    q: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

@@ -198,7 +198,6 @@ class DaemonTick:
             if q_goal is None:
                 self._refuse(self.t, raw, f"target {why}")
                 return
-            cmd = TargetCommand(cmd.id, cmd.p, cmd.R, cmd.duration, cmd.raw, q_goal)
         self.commands.append(cmd)
 
     def request_stop(self, reason: str) -> None:
@@ -425,9 +424,7 @@ class DaemonTick:
         if out.fault:
             self.flags |= Flag.CONTROLLER_FAULT
             return self._fault(t, "joint hold: non-finite torque")
-        if not clamp_torque(out.tau_m, self.model.tau_max, self.tau):
-            self.flags |= Flag.NON_FINITE
-            return self._fault(t, "non-finite torque")
+        clamp_torque(out.tau_m, self.model.tau_max, self.tau)  # finite: else the fault above
         if self.settings.passive:
             self.cmd.tau_v = None
         else:
@@ -595,11 +592,15 @@ class DaemonTick:
             self._go(Mode.HOLD, t, "vehicle estimate reset")
 
     def _tool_hold(self, p: np.ndarray, R: np.ndarray) -> None:
+        self._tool_path(Hold(p.copy(), R.copy()))
+
+    def _tool_path(self, path: Trajectory) -> None:
+        """The tool-space law on ``path`` (taking over from the joint law: restarted)."""
         if self.joints:
             self.step.restart()
         self.joints = False
         self.hold_reason = ""
-        self.path = Hold(np.array(p, float), np.array(R, float))
+        self.path = path
 
     def _joint_hold(self, t: float, hold: JointHold | JointBrake, reason: str,
                     event: str = "") -> None:
@@ -658,10 +659,13 @@ class DaemonTick:
 
     def _joint_start(self, est: StateEstimate) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Where a joint move starts: the joint reference when the joints are controlled (no
-        jump in velocity or acceleration), else the measured joints at rest acceleration."""
+        jump in velocity), else the measured joints at rest acceleration. The acceleration is
+        clipped into the move's limits: a brake's (up to ``BRAKE_MAX``) as the start state gave
+        ruckig a 1,863 s homing move where 2.8 s do."""
         if self.joints:
             jr = self.joint_path.sample(self.t, self.jref)
-            return jr.q.copy(), jr.qdot.copy(), jr.qddot.copy()
+            a = self.joint_limits.acceleration
+            return jr.q.copy(), jr.qdot.copy(), np.clip(jr.qddot, -a, a)
         return est.q.copy(), est.qdot.copy(), np.zeros(self.model.n)
 
     def _move_to_posture(self, t: float, est: StateEstimate, name: str, then: str) -> str:
@@ -672,8 +676,10 @@ class DaemonTick:
             known = ", ".join(sorted(self.postures)) or "none configured"
             return f"unknown posture {name!r} (postures: {known})"
         m, margin = self.model, self.settings.joint_position_margin
+        if len(q1) != m.n:
+            return f"posture {name!r} has {len(q1)} joint angles, the arm {m.n} joints"
         out = np.flatnonzero((q1 < m.q_min + margin) | (q1 > m.q_max - margin))
-        if len(q1) != m.n or out.size:
+        if out.size:
             return f"posture {name!r} outside the joint limits (joints {out.tolist()})"
         try:
             move = JointMove(t, *self._joint_start(est), q1, self.joint_limits)
@@ -720,19 +726,19 @@ class DaemonTick:
             self._joint_hold(t, JointHold(q), why)
             return self._refuse_plan(t, q, f"{why} (control.joint_position_margin)")
         self._retries = 0
-        self._tool_hold(p, R)
-        self.path = self.plan(t, p.copy(), R.copy())
+        self._tool_path(self.plan(t, p.copy(), R.copy()))
         self._plan_origin[:] = self.step.estimate.eta[:3]
         if self.modes.mode is Mode.TRACK:
             self.events.append((t, "plan", {"reason": "after the joint move"}))
-            return True
-        return self._go(Mode.TRACK, t, "plan")
+        else:
+            self._go(Mode.TRACK, t, "plan")
+        return True
 
     def _refuse_plan(self, t: float, q: np.ndarray, reason: str) -> bool:
+        """Count and tell a refused plan (the daemon is in HOLD by then: every path here
+        either starts from HOLD or has entered the joint hold)."""
         self.refused_plans += 1
         self.events.append((t, "plan_refused", {"reason": reason, "q": np.asarray(q).tolist()}))
-        if self.modes.mode is Mode.TRACK:
-            self._go(Mode.HOLD, t, "plan refused")
         return False
 
     def _begin_stop(self, t: float, reason: str) -> None:
@@ -741,8 +747,9 @@ class DaemonTick:
         self.stop_reason = reason
         self._stop_control = mode is Mode.HOLD or mode is Mode.TRACK
         if self._stop_control:
-            if self.joints:
+            if self.joints:  # held where the reference is: no homing retry, no plan after it
                 self.joint_path = JointHold(self.joint_path.sample(t, self.jref).q)
+                self._then = ""
             else:
                 self._tool_hold(self.ref.p, self.ref.R)
         self._go(Mode.STOPPING, t, reason)
@@ -772,7 +779,6 @@ class DaemonTick:
                 if not inputs_ok:
                     return "inputs not healthy: the fault stays latched"
                 self._capture = self._capture_joints = True
-                self._plan_on_capture = False
                 self._go(Mode.HOLD, t, "fault reset (hold command)")
                 return ""
             if not controlled:
@@ -821,8 +827,7 @@ class DaemonTick:
             path = move_to(t, start, cmd.p, cmd.R, self.tool_limits, cmd.duration)
         except MotionError as e:
             return f"target: {e}"
-        self._tool_hold(start.p, start.R)
-        self.path = path
+        self._tool_path(path)
         if self.modes.mode is not Mode.TRACK:
             self._go(Mode.TRACK, t, "target command")
         return ""
@@ -841,7 +846,7 @@ class DaemonTick:
             rec["q"] = meas.joints.q
             rec["qdot"] = meas.joints.qdot
         rec["tau_m"] = self.tau
-        rec["tau_v"] = self.tau_v if self.cmd.tau_v is not None else 0.0
+        rec["tau_v"] = self.tau_v  # zeros for a passive vehicle: nothing ever writes it
         rec["p_e"] = data.p_e
         rec["R_e"] = data.R_e.reshape(9)
         rec["p_d"] = self.ref.p
