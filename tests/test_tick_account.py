@@ -794,3 +794,118 @@ def test_the_joint_hold_saturating_counts_every_tick_and_keeps_the_other_flags(c
         np.testing.assert_array_equal(k.ref.p, k.step.data.p_e)
         assert np.isnan(k.ee_error)
     _told(k)
+
+
+def _doctored(k, change):
+    """The controller's output passed through ``change(out)`` on one-call and in-pieces ticks
+    alike (a controller that misbehaves)."""
+    law = k.step.law
+    update_fast, output = law.update_fast, law.output
+    law.update_fast = lambda t, est, ref, data: change(update_fast(t, est, ref, data))
+    law.output = lambda: change(output())
+
+
+def _degraded(cfg):
+    def stale_position(meas, t):
+        meas.vehicle.position_stamp = t - 2 * cfg.loop.watchdog.vehicle_timeout_s
+        return meas
+    return stale_position
+
+
+class _Broken:
+    """A tool path whose ``field`` is NaN at every sample."""
+
+    def __init__(self, path, field):
+        self.path, self.field = path, field
+
+    def sample(self, t, out):
+        self.path.sample(t, out)
+        getattr(out, self.field)[...] = np.nan
+        return out
+
+
+@pytest.mark.parametrize("field", ["p", "R", "v", "a", "w"])
+def test_a_non_finite_reference_field_faults_and_keeps_the_other_flags(cfg, model, field):
+    """NaN in any field of the reference: FAULT (the daemon's check on p, R, v, a; the
+    controller's on w), at that tick, the safe action, DEGRADED kept."""
+    rig = Rig(cfg, model).run(until=lambda k: k.mode is Mode.HOLD)
+    k = rig.tick
+    rig.run(5)
+    k.path = _Broken(k.path, field)
+    rig.mutate = _degraded(cfg)
+    rig.run(1)
+    why = "non-finite reference" if field != "w" else "controller: "
+    assert k.mode is Mode.FAULT and k.fault_reason.startswith(why)
+    flag = Flag.NON_FINITE if field != "w" else Flag.CONTROLLER_FAULT
+    assert k.flags & flag and k.flags & Flag.DEGRADED and k.flags & Flag.SAFE_ACTION
+    assert _payloads(k, "fault")[-1] == (k.t, {"reason": k.fault_reason})
+    _told(k)
+
+
+@pytest.mark.parametrize("phase", [0, 1])  # a slow tick (in pieces), a fast one (one call)
+def test_a_non_finite_torque_the_controller_does_not_flag_still_faults(cfg, model, phase):
+    rig = Rig(cfg, model).run(until=lambda k: k.mode is Mode.HOLD)
+    k = rig.tick
+    rig.run(until=lambda k: rig.i % cfg.loop.slow_every == phase)
+
+    def nan_torque(out):
+        out.tau_m = np.full(model.n, np.nan)
+        return out
+
+    _doctored(k, nan_torque)
+    rig.mutate = _degraded(cfg)
+    rig.run(1)
+    assert k.mode is Mode.FAULT and k.fault_reason == "non-finite torque"
+    assert k.flags & Flag.NON_FINITE and k.flags & Flag.DEGRADED
+    assert np.isfinite(k.cmd.tau_m).all() and _payloads(k, "fault")[-1][0] == k.t
+    _told(k)
+
+
+def test_a_non_finite_vehicle_wrench_is_sent_as_zero(cfg, model):
+    rig = Rig(_p_controlled(cfg), model).run(until=lambda k: k.mode is Mode.HOLD)
+    k = rig.tick
+
+    def nan_wrench(out):
+        out.tau_v = np.full(6, np.nan)
+        return out
+
+    _doctored(k, nan_wrench)
+    rig.run(3)
+    assert k.mode is Mode.HOLD
+    np.testing.assert_array_equal(k.cmd.tau_v, 0.0)
+
+
+def test_tool_law_saturation_counts_every_tick_and_keeps_the_other_flags(cfg, model):
+    """The tool held 0.3 m from where it is (HOLD: no abort): the torque saturates."""
+    from uvmsd.trajectory import Hold
+
+    rig = Rig(cfg, model).run(until=lambda k: k.mode is Mode.HOLD)
+    k = rig.tick
+    rig.run(5)
+    k.path = Hold(k.step.data.p_e + np.array([0.3, 0.0, 0.0]), k.step.data.R_e.copy())
+    rig.mutate = _degraded(cfg)
+    saturated, torque_saturated = k.saturated_ticks, k.torque_saturated_ticks
+    for n in (1, 2, 3):
+        rig.run(1)
+        assert k.flags & Flag.SATURATED and k.flags & Flag.DEGRADED
+        assert k.saturated_ticks == saturated + n
+        assert k.torque_saturated_ticks == torque_saturated + n
+    _told(k)
+
+
+@pytest.mark.parametrize("controller", ["fixed_base", "two_time_scale"])
+def test_the_gate_event_is_told_when_the_gate_switches_and_only_then(cfg, model, controller):
+    """Eq. 57's gate opened by lowered thresholds: one ``u_slow_gate`` event as it opens, with
+    the margin; a law without the gate (``fixed_base``) tells none."""
+    control = dataclasses.replace(cfg.control, controller=controller, u_slow_gate_on=0.001,
+                                  u_slow_gate_off=0.0005)
+    rig = Rig(dataclasses.replace(cfg, control=control), model)
+    rig.run(until=lambda k: k.mode is Mode.HOLD)
+    rig.run(5 * cfg.loop.slow_every)
+    gate = _payloads(rig.tick, "u_slow_gate")
+    if controller == "fixed_base":
+        assert gate == []
+    else:
+        (t, f), = gate
+        assert f["active"] is True and f["margin_m_per_rad"] > 0.001
+    _told(rig.tick)
