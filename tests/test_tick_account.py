@@ -8,6 +8,7 @@ wrench ramped out with the arm's torque (issue 11: the tick's mutants)."""
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -325,7 +326,7 @@ def test_a_target_is_refused_while_the_joint_hold_keeps_an_arm_at_its_limits(cfg
     rig = Rig(cfg, model, q0=q0).run(until=lambda k: k.mode is Mode.HOLD)
     k = rig.tick
     rig.run(5)
-    assert k.hold_kind == "joint"
+    assert k.hold_kind == "joint" and k.hold_reason.startswith("joints [4] within 0.2 rad")
     data = pin.Data(model.rigid)  # the tool at home, the vehicle where it is
     pin.framesForwardKinematics(model.rigid, data,
                                 configuration(k.step.estimate.eta, cfg.postures["home"]))
@@ -375,6 +376,10 @@ def test_each_command_in_each_mode_does_what_it_says_and_tells_it(cfg, model):
     rig = Rig(cfg, model, plan=_plan(cfg), mutate=_stale_joint(switch))
     k = rig.tick
     rig.run(until=lambda k: k.mode is Mode.TRACK)  # the plan, from where the arm is
+    rig.run(50)
+    assert k.drift == pytest.approx(  # m: the vehicle's drift from where the hold began
+        float(np.linalg.norm(k.step.vehicle()[0][:3] - k.eta_start[:3])), rel=1e-9)
+    assert 0.0 < k.drift < 0.02 and np.linalg.norm(k.eta_start[:3]) > 0.001  # 6 and 3.6 mm
     bad = {"kind": "mode", "mode": "fly", "id": 7}
     k.command(bad)
     assert _refusals(k)[-1]["command"] == bad and _payloads(k, "command_refused")[-1][0] == k.t
@@ -410,7 +415,7 @@ def test_each_command_in_each_mode_does_what_it_says_and_tells_it(cfg, model):
     k.command({"kind": "mode", "mode": "hold"})  # the joint hold, the arm clear: tool hold
     rig.run(1)
     assert k.hold_kind == "tool" and _payloads(k, "tool_hold")[-1][1] == {
-        "reason": "hold command, arm clear"}
+        "reason": "hold command, arm clear"} and k.hold_reason == ""
     np.testing.assert_array_equal(k.path.p0, p_e)
     switch["on"] = True
     rig.run(until=lambda k: k.mode is Mode.FAULT)
@@ -698,7 +703,8 @@ def test_a_non_finite_reference_faults_into_the_safe_action(cfg, model, phase):
     _told(k)
 
 
-def test_a_one_call_tick_estimate_carries_the_joint_age(cfg, model):
+@pytest.mark.parametrize("last", [0, 1])  # the last tick a slow one (in pieces), a fast one
+def test_the_tick_estimate_carries_the_joint_age(cfg, model, last):
     rig = Rig(cfg, model).run(until=lambda k: k.mode is Mode.HOLD)
     k = rig.tick
     def late(meas, t):
@@ -706,7 +712,7 @@ def test_a_one_call_tick_estimate_carries_the_joint_age(cfg, model):
         return meas
 
     rig.mutate = late
-    rig.run(until=lambda k: rig.i % cfg.loop.slow_every == 2)  # the last tick was a fast one
+    rig.run(until=lambda k: rig.i % cfg.loop.slow_every == last + 1)
     assert k.step.estimate.joint_age == pytest.approx(0.0015, abs=1e-12)
 
 
@@ -812,6 +818,18 @@ def _degraded(cfg):
     return stale_position
 
 
+class _Stray:
+    """A tool move gone wrong: ``path`` (a hold somewhere else), never ending."""
+
+    end = math.inf
+
+    def __init__(self, path):
+        self.path = path
+
+    def sample(self, t, out):
+        return self.path.sample(t, out)
+
+
 class _Broken:
     """A tool path whose ``field`` is NaN at every sample."""
 
@@ -909,3 +927,133 @@ def test_the_gate_event_is_told_when_the_gate_switches_and_only_then(cfg, model,
         (t, f), = gate
         assert f["active"] is True and f["margin_m_per_rad"] > 0.001
     _told(rig.tick)
+
+
+def test_the_tool_error_metrics_are_of_every_tick_under_tool_control(cfg, model):
+    rig = Rig(cfg, model).run(until=lambda k: k.mode is Mode.HOLD)
+    k = rig.tick
+    k.command({"kind": "target", "p": (k.ref.p + 0.05).tolist(), "R": k.ref.R.tolist()})
+    sq, count, peak, errors = k.ee_sq_sum, k.ee_count, k.ee_max, []
+    for _ in range(300):
+        rig.run(1)
+        errors.append(k.ee_error)
+    e = np.array(errors)
+    assert k.ee_count == count + 300 and k.ee_sq_sum == pytest.approx(sq + e @ e, rel=1e-12)
+    assert k.ee_max == max(peak, e.max()) and k.ee_rms == pytest.approx(
+        np.sqrt(k.ee_sq_sum / k.ee_count), rel=1e-12)
+
+
+def test_a_tool_move_off_by_more_than_abort_error_says_by_how_much(cfg, model):
+    from uvmsd.trajectory import Hold
+
+    rig = Rig(cfg, model).run(until=lambda k: k.mode is Mode.HOLD)
+    k = rig.tick
+    k.command({"kind": "target", "p": (k.ref.p + 0.05).tolist(), "R": k.ref.R.tolist()})
+    rig.run(20)
+    assert k.mode is Mode.TRACK
+    far = k.step.data.p_e + np.array([0.0, 0.0, 0.2])
+    k.path = _Stray(Hold(far, k.step.data.R_e.copy()))
+    rig.run(1)
+    mm = 1e3 * k.ee_error
+    assert 150 < mm < 250 and k.mode is Mode.HOLD and k.hold_kind == "joint"
+    assert _payloads(k, "move_aborted")[-1][1]["reason"] == (
+        f"move aborted: tool error {mm:.0f} mm beyond loop.motion.abort_error")
+    _told(k)
+
+
+def test_the_safe_command_before_the_first_tick_is_zero_torque(cfg, model):
+    from uvmsd.daemon import DaemonTick
+
+    k = DaemonTick(model, cfg.control, cfg.loop)
+    cmd = k.safe_command()
+    np.testing.assert_array_equal(cmd.tau_m, 0.0)
+    assert cmd.tau_v is None and k.flags & Flag.SAFE_ACTION
+
+
+def test_a_non_finite_joint_state_faults_at_that_tick(cfg, model):
+    rig = Rig(cfg, model).run(until=lambda k: k.mode is Mode.HOLD)
+    k = rig.tick
+
+    def nan_joint(meas, t):
+        meas.joints.q[2] = np.nan
+        return meas
+
+    rig.mutate = nan_joint
+    rig.run(1)
+    assert k.mode is Mode.FAULT and k.fault_reason == "non-finite joint state"
+    assert _payloads(k, "fault")[-1] == (k.t, {"reason": "non-finite joint state"})
+    _told(k)
+
+
+@pytest.mark.parametrize("what", ["limit", "singularity"])
+def test_the_tool_hold_keeps_going_within_half_the_margins_and_stops_beyond(cfg, model, what):
+    """The slow tick's arm check uses half of ``joint_position_margin`` and of
+    ``joint_hold.min_sigma`` (a hold taken with the full margins does not chatter at their
+    edge): at 0.75 of either the tool hold goes on; at 0.25 the joint hold, with its event."""
+    from uvmsd.model import _core
+
+    rig = Rig(cfg, model).run(until=lambda k: k.mode is Mode.HOLD)
+    k = rig.tick
+    rig.run(5)
+    assert k.hold_kind == "tool"
+
+    def place(share):
+        if what == "limit":
+            q_max = model.q_max.copy()
+            q_max[0] = k.step.estimate.q[0] + share * cfg.control.joint_position_margin
+            k.model = dataclasses.replace(model, q_max=q_max)
+        else:
+            sigma = _core.sigma_min(k.step.data.J_e[:, 6:])
+            jh = dataclasses.replace(cfg.loop.joint_hold, min_sigma=sigma / share)
+            k.loop = dataclasses.replace(cfg.loop, joint_hold=jh)
+
+    place(0.75)
+    rig.run(2 * cfg.loop.slow_every)
+    assert k.hold_kind == "tool"
+    place(0.25)
+    rig.run(cfg.loop.slow_every)
+    assert k.hold_kind == "joint"
+    (t, f), = _payloads(k, "joint_hold")
+    assert f["reason"].startswith("arm not clear: ") and f["reason"] == k.hold_reason
+    _told(k)
+
+
+def test_a_rejected_vehicle_message_faults_once_and_a_reset_clears_it(cfg, model):
+    rig = Rig(cfg, model).run(until=lambda k: k.mode is Mode.HOLD)
+    k = rig.tick
+    rig.run(5)
+
+    def nan_message(meas, t):  # a new attitude with a NaN roll, the position stale
+        meas.vehicle.eta[3] = np.nan
+        meas.vehicle.attitude_stamp = t
+        meas.vehicle.position_stamp = t - 2 * cfg.loop.watchdog.vehicle_timeout_s
+        return meas
+
+    rig.mutate = nan_message
+    rig.run(1)
+    assert k.mode is Mode.FAULT and k.fault_reason == "non-finite vehicle measurement"
+    assert k.flags & Flag.NON_FINITE and k.flags & Flag.DEGRADED
+    assert _payloads(k, "fault")[-1][0] == k.t
+    rig.mutate = None
+    rig.run(20)
+    k.command({"kind": "mode", "mode": "hold"})
+    rig.run(50)
+    assert k.mode is Mode.HOLD and k.faults == 1
+    _told(k)
+
+
+def test_an_overflowing_estimate_while_degraded_keeps_both_flags(cfg, model):
+    rig = Rig(cfg, model).run(until=lambda k: k.mode is Mode.HOLD)
+    k = rig.tick
+    rig.run(5)
+
+    def absurd(meas, t):  # a new attitude turning at 1.5e308 rad/s, the position stale
+        meas.vehicle.nu[5] = 1.5e308
+        meas.vehicle.attitude_stamp = t
+        meas.vehicle.position_stamp = t - 2 * cfg.loop.watchdog.vehicle_timeout_s
+        return meas
+
+    rig.mutate = absurd
+    rig.run(1)
+    assert k.mode is Mode.FAULT and k.fault_reason == "non-finite vehicle estimate"
+    assert k.flags & Flag.NON_FINITE and k.flags & Flag.DEGRADED
