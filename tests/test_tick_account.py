@@ -51,6 +51,14 @@ def _stale_joint(switch):
     return mutate
 
 
+def _degraded(cfg):
+    """The vehicle position stale: DEGRADED."""
+    def stale_position(meas, t):
+        meas.vehicle.position_stamp = t - 2 * cfg.loop.watchdog.vehicle_timeout_s
+        return meas
+    return stale_position
+
+
 def _p_controlled(cfg):
     return dataclasses.replace(cfg, control=dataclasses.replace(cfg.control, K_v=(50.0,) * 6,
                                                                 K_vd=(20.0,) * 6))
@@ -279,11 +287,13 @@ def test_the_stop_ramp_takes_the_vehicle_wrench_out_with_the_arm_torque(cfg, mod
     assert len(ramped) >= 0.9 * stop.ramp_s / DT and max(ramped) > 0.2
 
 
-def _fault_reset(rig) -> None:
+def _fault_reset(rig, sag_ticks: int = 0) -> None:
+    """A joint stale (FAULT), ``sag_ticks`` of the safe action, then the operator's reset."""
     switch = {"on": True}
     rig.mutate = _stale_joint(switch)
     k = rig.tick
     rig.run(until=lambda k: k.mode is Mode.FAULT)
+    rig.run(sag_ticks)
     switch["on"] = False
     rig.run(3)
     k.command({"kind": "mode", "mode": "hold"})
@@ -669,37 +679,14 @@ def test_a_target_move_ends_in_hold_when_done(cfg, model):
 def test_a_home_command_right_after_a_reset_brake_is_a_move_of_seconds(cfg, model):
     """The reset brakes a falling arm (up to 20 rad/s^2 per joint); ``home`` the next tick
     starts from the brake within the move's acceleration: a move of seconds."""
-    switch = {"on": False}
-    rig = Rig(cfg, model, mutate=_stale_joint(switch)).run(until=lambda k: k.mode is Mode.HOLD)
+    rig = Rig(cfg, model).run(until=lambda k: k.mode is Mode.HOLD)
     k = rig.tick
-    switch["on"] = True
-    rig.run(until=lambda k: k.mode is Mode.FAULT)
-    rig.run(300)  # the safe action: the arm sags
-    switch["on"] = False
-    rig.run(3)
-    k.command({"kind": "mode", "mode": "hold"})
-    rig.run(1)
+    _fault_reset(rig, sag_ticks=300)  # the safe action: the arm sags
     ref = k.joint_path.sample(rig.t, JointReference.zeros(model.n))
     assert np.abs(ref.qddot).max() > 2 * cfg.loop.motion.joint_acceleration  # braking hard
     k.command({"kind": "mode", "mode": "home"})
     rig.run(1)
     assert k.motion == "joint_move" and k.joint_path.duration < 10.0
-    _told(k)
-
-
-@pytest.mark.parametrize("phase", [0, 1])  # a slow tick (in pieces), a fast one (one call)
-def test_a_non_finite_reference_faults_into_the_safe_action(cfg, model, phase):
-    from uvmsd.trajectory import Hold
-
-    rig = Rig(cfg, model).run(until=lambda k: k.mode is Mode.HOLD)
-    k = rig.tick
-    rig.run(until=lambda k: rig.i % cfg.loop.slow_every == phase)
-    k.path = Hold(np.full(3, np.nan), np.eye(3))
-    safe_ticks = k.safe_ticks
-    rig.run(1)
-    assert k.mode is Mode.FAULT and k.fault_reason == "non-finite reference"
-    assert k.flags & Flag.NON_FINITE and k.flags & Flag.SAFE_ACTION
-    assert k.safe_ticks == safe_ticks + 1
     _told(k)
 
 
@@ -729,11 +716,7 @@ def test_a_non_finite_joint_reference_faults_the_joint_hold_and_keeps_the_other_
     assert k.hold_kind == "joint"
     k.joint_path = JointHold(np.full(model.n, np.nan))
 
-    def stale_position(meas, t):
-        meas.vehicle.position_stamp = t - 2 * cfg.loop.watchdog.vehicle_timeout_s
-        return meas
-
-    rig.mutate = stale_position
+    rig.mutate = _degraded(cfg)  # DEGRADED
     rig.run(1)
     assert k.mode is Mode.FAULT and k.fault_reason == "joint hold: non-finite torque"
     assert k.flags & Flag.CONTROLLER_FAULT and k.flags & Flag.DEGRADED
@@ -760,11 +743,7 @@ def test_u_slow_is_held_between_slow_ticks_on_one_call_ticks(cfg, model):
     assert np.abs(last).max() > 0.01  # rad/s^2: on (0.23-0.77 measured)
     assert changed == [i % cfg.loop.slow_every == 0 for i in range(3 * cfg.loop.slow_every)]
 
-    def stale_position(meas, t):  # DEGRADED: u_slow off (a stale vehicle state, Eq. 58)
-        meas.vehicle.position_stamp = t - 2 * cfg.loop.watchdog.vehicle_timeout_s
-        return meas
-
-    rig.mutate = stale_position
+    rig.mutate = _degraded(cfg)  # DEGRADED
     rig.run(cfg.loop.slow_every)
     assert k.flags & Flag.DEGRADED and not np.any(k.step.law.u_slow)
 
@@ -782,11 +761,7 @@ def test_the_joint_hold_saturating_counts_every_tick_and_keeps_the_other_flags(c
     assert k.hold_kind == "joint"
     k.joint_path = JointHold(k.step.estimate.q + 3.0)
 
-    def stale_position(meas, t):
-        meas.vehicle.position_stamp = t - 2 * cfg.loop.watchdog.vehicle_timeout_s
-        return meas
-
-    rig.mutate = stale_position
+    rig.mutate = _degraded(cfg)  # DEGRADED
     saturated, torque_saturated = k.saturated_ticks, k.torque_saturated_ticks
     for n in (1, 2, 3):
         rig.run(1)
@@ -809,13 +784,6 @@ def _doctored(k, change):
     update_fast, output = law.update_fast, law.output
     law.update_fast = lambda t, est, ref, data: change(update_fast(t, est, ref, data))
     law.output = lambda: change(output())
-
-
-def _degraded(cfg):
-    def stale_position(meas, t):
-        meas.vehicle.position_stamp = t - 2 * cfg.loop.watchdog.vehicle_timeout_s
-        return meas
-    return stale_position
 
 
 class _Stray:
@@ -842,16 +810,19 @@ class _Broken:
         return out
 
 
+@pytest.mark.parametrize("phase", [0, 1])  # a slow tick (in pieces), a fast one (one call)
 @pytest.mark.parametrize("field", ["p", "R", "v", "a", "w"])
-def test_a_non_finite_reference_field_faults_and_keeps_the_other_flags(cfg, model, field):
+def test_a_non_finite_reference_field_faults_and_keeps_the_other_flags(cfg, model, field, phase):
     """NaN in any field of the reference: FAULT (the daemon's check on p, R, v, a; the
     controller's on w), at that tick, the safe action, DEGRADED kept."""
     rig = Rig(cfg, model).run(until=lambda k: k.mode is Mode.HOLD)
     k = rig.tick
-    rig.run(5)
+    rig.run(until=lambda k: rig.i % cfg.loop.slow_every == phase)
     k.path = _Broken(k.path, field)
     rig.mutate = _degraded(cfg)
+    safe_ticks = k.safe_ticks
     rig.run(1)
+    assert k.safe_ticks == safe_ticks + 1
     why = "non-finite reference" if field != "w" else "controller: "
     assert k.mode is Mode.FAULT and k.fault_reason.startswith(why)
     flag = Flag.NON_FINITE if field != "w" else Flag.CONTROLLER_FAULT
