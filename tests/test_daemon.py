@@ -658,13 +658,15 @@ def test_the_u_slow_gate_switching_is_an_event(cfg, model):
     assert event[2]["active"] is True and 0.0 < event[2]["margin_m_per_rad"] < 0.05
 
 
-@pytest.mark.parametrize("phase", [0, 1, "degraded", "thrusters"])  # slow, fast, DEGRADED,
-def test_the_record_of_a_tick_carries_its_estimate_and_state(cfg, model, phase):  # P-controlled
+# a slow tick, a fast one, DEGRADED; a fast one with the vehicle P-controlled (thrusters)
+@pytest.mark.parametrize("phase, thrusters", [(0, False), (1, False), ("degraded", False),
+                                              (1, True)])
+def test_the_record_of_a_tick_carries_its_estimate_and_state(cfg, model, phase, thrusters):
     """``fill`` writes the tick's own vehicle estimate (eta, nu: the estimator's after a
     one-call tick, with the held parts after a DEGRADED one), joints, torques and poses."""
     from uvmsd.telemetry.encode import state_dtype
 
-    if phase == "thrusters":
+    if thrusters:
         cfg = dataclasses.replace(cfg, control=dataclasses.replace(cfg.control, K_v=(50.0,) * 6))
     rig = Rig(cfg, model).to_hold()
     k = rig.tick
@@ -681,7 +683,7 @@ def test_the_record_of_a_tick_carries_its_estimate_and_state(cfg, model, phase):
         assert k.flags & Flag.DEGRADED and np.all(k.step.estimator.nu[:3] != 0.0)
     else:
         rig.run(until=lambda k: k.mode is Mode.TRACK
-                and rig.i % cfg.loop.slow_every == (phase if phase != "thrusters" else 1) + 1)
+                and rig.i % cfg.loop.slow_every == phase + 1)
     rec = np.zeros(1, state_dtype(model.n))[0]
     k.fill(rec, 1.0, 2.0)
     est, data = k.step.estimate, k.step.data
@@ -692,8 +694,8 @@ def test_the_record_of_a_tick_carries_its_estimate_and_state(cfg, model, phase):
                         ("p_e", data.p_e), ("R_e", data.R_e.reshape(9)), ("p_d", k.ref.p),
                         ("R_d", k.ref.R.reshape(9)), ("u_slow", k.step.law.u_slow)):
         np.testing.assert_array_equal(rec[name], value, err_msg=name)
-    np.testing.assert_array_equal(rec["tau_v"], 0.0 if phase != "thrusters" else k.tau_v)
-    assert phase != "thrusters" or np.abs(rec["tau_v"]).max() > 0.0
+    np.testing.assert_array_equal(rec["tau_v"], k.tau_v if thrusters else 0.0)
+    assert not thrusters or np.abs(rec["tau_v"]).max() > 0.0
     assert np.abs(rec["qdot"]).max() > 0.0
     assert rec["t"] == k.t and rec["flags"] == int(k.flags) and rec["ee_error"] == k.ee_error
     assert rec["mode"] == int(Mode.TRACK) and rec["wake_us"] == 1.0 and rec["compute_us"] == 2.0
