@@ -152,12 +152,12 @@ class TorqueFrames:
         zero = [encode_command(r, 0.0, 0.0, 0.0, 0.0, r.torque[0]) for r in ranges]
         self._head = [d[:6] for d in zero]  # p, v, kp and kd's high byte
         self._kd_low = [d[6] & 0xF0 for d in zero]  # kd's low nibble, above the torque's top
-        self._x = np.zeros(len(ranges))
-        self._raw = np.zeros(len(ranges), dtype=np.int64)
+        self._x = np.zeros(len(ranges))  # the raw torques, integers in float
 
     def prepare(self, tau: np.ndarray) -> None:
         """The raw torques of ``tau`` (N m) as :func:`float_to_uint` computes them: NaN -> 0,
-        clipped to the range, then the same operations in the same order."""
+        clipped to the range, then the same operations in the same order (its second clip, of
+        the raw value, is not needed here: ``span 4095 / span`` rounds to 4095 at most)."""
         x = self._x
         np.copyto(x, tau)
         np.copyto(x, 0.0, where=x != x)  # NaN -> 0 (+-inf: clipped to the range next)
@@ -165,12 +165,11 @@ class TorqueFrames:
         x -= self.lo
         x *= 4095
         x /= self._span
-        np.clip(np.rint(x), 0, 4095, out=x)
-        self._raw[:] = x
+        np.rint(x, out=x)
 
     def data(self, i: int) -> bytearray:
         """Joint ``i``'s command of the torques last prepared."""
-        t = int(self._raw[i])
+        t = int(self._x[i])
         data = bytearray(self._head[i])
         data.append(self._kd_low[i] | (t >> 8))
         data.append(t & 0xFF)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -95,6 +96,15 @@ def test_the_special_frame_corner_lowers_the_torque_lsb():
         assert encode_command(r0, *top, float(0xF00 + low)).hex() == "ffffffffffffff" + "fb"
     assert encode_command(r0, *top, float(0xFFF)).hex() == "ffffffffffffffff"  # not special
     assert encode_command(r0, *top, float(0xFFB)).hex() == "ffffffffffffff" + "fb"
+
+
+def test_joint_ranges_from_config_takes_each_of_the_five_ranges():
+    joint = SimpleNamespace(position=np.array([-1.0, 2.0]), velocity=np.array([-3.0, 4.0]),
+                            torque=np.array([-5.0, 6.0]), kp=np.array([7.0, 8.0]),
+                            kd=np.array([9.0, 10.0]))
+    r = JointRanges.from_config(joint)
+    assert r == JointRanges((-1.0, 2.0), (-3.0, 4.0), (-5.0, 6.0), (7.0, 8.0), (9.0, 10.0))
+    assert all(type(x) is float for pair in vars(r).values() for x in pair)
 
 
 _TORQUE_RANGES = [R, JointRanges(torque=(-7.5, 12.25)), JointRanges(torque=(0.0, 4095.0)),

@@ -150,3 +150,30 @@ def test_from_settings():
     assert (est.mode, est.blend, est.max_prediction) == ("model", 0.5, 0.3)
     with pytest.raises(ValueError):
         VehicleEstimator("kalman")  # type: ignore[arg-type]
+
+
+def test_update_passes_the_joints_and_eq51_takes_the_vehicle_wrench():
+    """``update`` hands the joints and their age through untouched (age 0 by default); in
+    ``model`` mode ``nu_dot`` is Eq. 51 with the previous tick's model, joint acceleration and
+    vehicle wrench, and without a model (the first tick) no prediction is made, nothing
+    raises."""
+    model = build_model(load_config(ROOT / "config" / "odin.yaml").plant)
+    q, qdot = np.array([0.1, 1.8, 1.0, 1.3, 1.3, -1.0]), np.linspace(-0.3, 0.2, 6)
+    data = evaluate(model, ModelData(model), configuration(np.zeros(6), q), np.zeros(12))
+    meas = VehicleMeasurement()
+    meas.attitude_stamp = meas.position_stamp = 0.0
+    q_ddot, tau_v = np.full(6, 2.0), np.array([5.0, -3.0, 1.0, 0.0, 0.5, 1.0])
+    est = VehicleEstimator("model")
+    out = est.update(0.0, meas, q, qdot)
+    np.testing.assert_array_equal(out.q, q)
+    np.testing.assert_array_equal(out.qdot, qdot)
+    assert out.joint_age == 0.0
+    out = est.update(0.002, meas, q, qdot, 0.004, data=None, q_ddot=q_ddot, tau_v=tau_v)
+    assert out.joint_age == 0.004
+    np.testing.assert_array_equal(out.nu_dot, np.zeros(6))
+    for wrench in (None, tau_v):
+        out = est.update(0.004, meas, q, qdot, data=data, q_ddot=q_ddot, tau_v=wrench)
+        want = nu_dot_eq51(data, q_ddot, None if wrench is None
+                           else np.linalg.solve(data.M11, wrench))
+        np.testing.assert_allclose(out.nu_dot, want, atol=1e-12)
+    assert np.abs(np.linalg.solve(data.M11, tau_v)).max() > 1e-3  # the wrench shows

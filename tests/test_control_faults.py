@@ -57,20 +57,25 @@ def test_safe_output_is_zero_everywhere_and_counted_once_per_tick(model, name, p
             np.testing.assert_array_equal(out.tau_v, np.zeros(6))
 
 
-@pytest.mark.parametrize("passive", [True, False])
-def test_a_non_finite_slow_tick_zeroes_the_held_terms(model, passive):
-    """``update_slow`` on a state whose terms are not finite: ``u_slow`` (non-zero before) and
-    ``tau_v`` are zeroed, not left or set to anything else, and the fault is counted once."""
+# the compiled law, and the Python baseline (whose only slow term is tau_v: passive, it has
+# nothing to fault on)
+@pytest.mark.parametrize(("name", "passive"), [("two_time_scale", True),
+                                               ("two_time_scale", False), ("fixed_base", False)])
+def test_a_non_finite_slow_tick_zeroes_the_held_terms(model, name, passive):
+    """``update_slow`` on a state whose terms are not finite: ``u_slow`` (non-zero before,
+    where the law has one) and ``tau_v`` are zeroed, not left or set to anything else, and the
+    fault is counted once."""
     est = _state()
     data = _data(model, est)
     ref = ToolReference(p=data.p_e.copy(), R=data.R_e.copy())
     s = ControlSettings(K_v=(0.0 if passive else 40.0,) * 6, eta_d_source="setpoint",
                         eta_d=(0.0,) * 6,  # the vehicle off its setpoint: tau_v != 0
                         u_slow_gate_on=0.0, u_slow_gate_off=0.0)  # u_slow on (Eq. 57's gate open)
-    c = make_controller("two_time_scale", model, s)
+    c = make_controller(name, model, s)
     c.reset(est, ref)
     c.update_slow(0.0, est, data)
-    assert np.abs(c.u_slow).max() > 1e-3 and c.fault_count == 0
+    assert c.fault_count == 0
+    assert name == "fixed_base" or np.abs(c.u_slow).max() > 1e-3  # the baseline has none
     assert passive or np.abs(c.tau_v).max() > 1e-3
     bad = _state(nu=(math.inf, 0, 0, 0, 0, 0))
     c.update_slow(0.02, bad, data)
@@ -137,3 +142,26 @@ def test_vehicle_wrench_with_damping_level_vehicle():
     np.testing.assert_allclose(c.tau_v, expected, atol=1e-12)
     c.update_slow(0.0, est, data)
     np.testing.assert_allclose(c.tau_v, expected, atol=1e-12)
+
+
+def test_an_exception_in_a_compiled_call_is_a_counted_fault_never_a_raise(model):
+    """The two-time-scale law's Python shell: an argument the compiled core cannot take (here
+    a reference without a position) makes ``update_fast`` return the safe output and
+    ``update_slow`` zero its held terms, each counting one fault with the call's reason."""
+    est = _state()
+    data = _data(model, est)
+    ref = ToolReference(p=data.p_e.copy(), R=data.R_e.copy())
+    c = make_controller("two_time_scale", model, ControlSettings(
+        K_v=(40.0,) * 6, eta_d_source="setpoint", eta_d=(0.0,) * 6))  # off its setpoint
+    c.reset(est, ref)
+    c.update_slow(0.0, est, data)
+    assert np.abs(c.tau_v).max() > 1e-3
+    broken = ToolReference(p=None, R=data.R_e.copy())
+    for k in (1, 2):
+        out = c.update_fast(0.002 * k, est, broken, data)
+        assert out.fault and c.fault_count == k and c.last_fault.startswith("update_fast: ")
+        np.testing.assert_array_equal(out.tau_m, np.zeros(model.n))
+    c.update_slow(0.02, StateEstimate(est.eta, est.nu, None, est.qdot), data)
+    assert c.fault_count == 3 and c.last_fault.startswith("update_slow: ")
+    np.testing.assert_array_equal(c.tau_v, np.zeros(6))
+    assert c.update_fast(0.024, est, ref, data).fault is False  # the next good tick is normal

@@ -276,6 +276,34 @@ def test_reaction_feedforward_sends_the_arms_reaction(model):
     assert not out_stale.tau_v.any()  # no vehicle message yet: nothing is fed forward
 
 
+def test_the_reaction_feedforward_keeps_the_start_attitude_and_the_start_posture_as_zero(model):
+    """The static part fed forward is the change of ``sigma_m`` at rest since the first slow
+    tick, both evaluated at the attitude of that tick: a later tilt with the arm where it was
+    changes nothing; a new posture changes it by ``sigma_m(eta_0, q) - sigma_m(eta_0, q_0)``."""
+    from uvmsd.model import configuration
+    from uvmsd.model.terms import sigma_m
+
+    rng = np.random.default_rng(8)
+    est = _state(model, rng, nu_scale=0.05)
+    data = _evaluate(model, est)[0]
+    c = make_controller("no_damping", model, Settings(reaction_feedforward=True,
+                                                      reaction_delay=0.0))
+    _run(c, est, data)
+    np.testing.assert_array_equal(c.core.static_change, np.zeros(6))
+    tilted = StateEstimate(est.eta + np.array([0.3, 0, 0, 0.2, -0.15, 0.4]), est.nu, est.q,
+                           est.qdot)
+    c.update_slow(0.02, tilted, data)
+    np.testing.assert_allclose(c.core.static_change, np.zeros(6), atol=1e-12)
+    q1 = est.q + np.array([0.3, -0.2, 0.25, 0.0, 0.1, 0.0])
+    moved = StateEstimate(tilted.eta, est.nu, q1, est.qdot)
+    c.update_slow(0.04, moved, data)
+    zero, work = np.zeros(model.nv), ModelData(model)
+    want = (sigma_m(model, work, configuration(est.eta, q1), zero, zero)
+            - sigma_m(model, work, configuration(est.eta, est.q), zero, zero))
+    assert np.abs(want).max() > 0.1  # N, N m: the arm's weight moved
+    np.testing.assert_allclose(c.core.static_change, want, atol=1e-12)
+
+
 # ------------------------------------------------------------------------ the damping map's plants
 
 

@@ -8,7 +8,7 @@ The loop calls, on the control thread (all real-time):
 
 - ``reset(estimate, reference)`` once before the first tick (captures ``q_0``, ``eta_d``...);
 - ``update_slow(t, estimate, data)`` every slow tick (default 50 Hz): computes and holds
-  ``tau_v`` and ``u_slow``;
+  ``tau_v`` and ``u_slow`` (the baseline has no ``u_slow``: zero);
 - ``update_fast(t, estimate, reference, data) -> ControlOutput`` every fast tick (500 Hz).
 
 ``data`` is the loop's one ``evaluate`` of the tick, at the estimated state. Neither update
@@ -74,6 +74,7 @@ class Controller:
         self.q_0 = np.zeros(n)
         self.eta_d = np.array(settings.eta_d, dtype=float)
         self.tau_v: np.ndarray | None = None if settings.passive else np.zeros(6)
+        # no slow joint task here: u_slow stays zero and its flags False (the daemon reads them)
         self.u_slow = np.zeros(n)
         self.u_slow_saturated = False
         self.u_slow_active = False
@@ -99,13 +100,11 @@ class Controller:
         self.q_0[:] = estimate.q if s.q_0 is None else s.q_0
         if s.eta_d_source == "reset":
             self.eta_d[:] = estimate.eta
-        self.u_slow[:] = 0.0
-        self.u_slow_saturated = False
         self.integral.reset()
         self._t_fast = math.nan
         self.tau_v = None if s.passive else self._vehicle_wrench(estimate, None)
         self._reset_counters()
-        self._reset(estimate, reference)
+        self._reset(estimate)
 
     def update_slow(self, t: float, estimate: StateEstimate, data: ModelData) -> None:
         """Slow tick (real-time): compute and hold ``tau_v`` (Eq. 48) and the slow terms.
@@ -115,8 +114,8 @@ class Controller:
             with np.errstate(all="ignore"):
                 if not self.settings.passive:
                     self.tau_v = self._vehicle_wrench(estimate, data)
-                self._slow(t, estimate, data)
-            if not finite(self.u_slow, self._zero_n if self.tau_v is None else self.tau_v):
+                self._slow(estimate, data)
+            if self.tau_v is not None and not finite(self.tau_v):
                 self._hold_safe("non-finite slow terms")
         except Exception as e:  # real-time path: a status, never a raise
             self._hold_safe(f"update_slow: {type(e).__name__}: {e}")
@@ -132,21 +131,21 @@ class Controller:
             with np.errstate(all="ignore"):
                 if not finite(estimate.eta, estimate.nu, estimate.q, estimate.qdot):
                     return self._safe_output("non-finite state estimate")
-                out = self._fast(t, estimate, reference, data)
+                out = self._fast(estimate, reference, data)
         except Exception as e:  # real-time path: a status, never a raise
             return self._safe_output(f"update_fast: {type(e).__name__}: {e}")
         return out
 
     # ------------------------------------------------------------------ for subclasses
 
-    def _reset(self, estimate: StateEstimate, reference: ToolReference) -> None:
+    def _reset(self, estimate: StateEstimate) -> None:
         """Subclass part of ``reset``."""
 
-    def _slow(self, t: float, estimate: StateEstimate, data: ModelData) -> None:
+    def _slow(self, estimate: StateEstimate, data: ModelData) -> None:
         """Subclass part of ``update_slow``."""
 
     def _fast(
-        self, t: float, estimate: StateEstimate, reference: ToolReference, data: ModelData
+        self, estimate: StateEstimate, reference: ToolReference, data: ModelData
     ) -> ControlOutput:
         raise NotImplementedError
 
@@ -159,18 +158,13 @@ class Controller:
         return -s.posture_K * (estimate.q - self.q_0) - s.posture_D * estimate.qdot
 
     def _finish(
-        self,
-        u_fast: np.ndarray,
-        u_slow: np.ndarray,
-        estimate: StateEstimate,
-        M: np.ndarray,
-        b: np.ndarray,
+        self, u_fast: np.ndarray, estimate: StateEstimate, M: np.ndarray, b: np.ndarray
     ) -> ControlOutput:
-        """Soft joint limits on ``u = u_fast + u_slow``, torque ``tau = M u + b`` + friction,
-        the torque limit and the output (compiled ``Finish``); ``u`` in the output is the
-        ``q_ddot`` the model predicts for the torque sent."""
+        """Soft joint limits on ``u = u_fast``, torque ``tau = M u + b`` + friction, the torque
+        limit and the output (compiled ``Finish``); ``u`` in the output is the ``q_ddot`` the
+        model predicts for the torque sent."""
         f = self._finisher
-        if not f(self._limits, u_fast + u_slow, estimate.q, estimate.qdot, M, b):
+        if not f(self._limits, u_fast, estimate.q, estimate.qdot, M, b):
             return self._safe_output("non-finite torque")
         saturated, limited = f.torque_saturated, f.joint_limited
         self.saturation_count += saturated
@@ -179,13 +173,11 @@ class Controller:
             tau_m=f.tau_m.copy(),
             tau_v=None if self.tau_v is None else self.tau_v.copy(),
             u_fast=u_fast,
-            u_slow=u_slow.copy(),
+            u_slow=self.u_slow.copy(),
             saturated=saturated or limited,
-            u_slow_saturated=self.u_slow_saturated,
             u=f.u.copy(),
             torque_saturated=saturated,
             joint_limited=limited,
-            u_slow_active=self.u_slow_active,
         )
 
     def _vehicle_wrench(self, estimate: StateEstimate, data: ModelData | None) -> np.ndarray:
@@ -197,7 +189,6 @@ class Controller:
                               self.K_p, None if data is None else data.M11)
 
     def _hold_safe(self, why: str) -> None:
-        self.u_slow[:] = 0.0
         if self.tau_v is not None:
             self.tau_v = np.zeros(6)
         self.fault_count += 1

@@ -46,14 +46,14 @@ class FixedBaseController(Controller):
         self._inverse = TaskInverse(self.task_rows, model.n, settings.singular_threshold,
                                     settings.damping)
 
-    def _reset(self, estimate: StateEstimate, reference: ToolReference) -> None:
+    def _reset(self, estimate: StateEstimate) -> None:
         eta = estimate.eta
         self._R0 = rotation_rpy(eta[3], eta[4], eta[5])
         self._x0 = np.array(eta[:3], dtype=float)
         self._h2_motion[:] = 0.0
         self._jdot_qdot[:] = 0.0
 
-    def _slow(self, t: float, estimate: StateEstimate, data: ModelData) -> None:
+    def _slow(self, estimate: StateEstimate, data: ModelData) -> None:
         """Hold the arm's motion terms at ``nu = 0``: ``C_m qdot + D_m qdot`` (N m) and
         ``J_m'_dot qdot`` (vehicle axes; with the vehicle still, body axes = NED rotated)."""
         configuration(estimate.eta, estimate.q, out=self._qpin0)
@@ -74,7 +74,7 @@ class FixedBaseController(Controller):
         return J_B
 
     def _fast(
-        self, t: float, estimate: StateEstimate, reference: ToolReference, data: ModelData
+        self, estimate: StateEstimate, reference: ToolReference, data: ModelData
     ) -> ControlOutput:
         oMb = data.pin.oMi[1]
         Rt = oMb.rotation.T
@@ -92,4 +92,4 @@ class FixedBaseController(Controller):
         u_null = self._posture(estimate)
         u_fast = J_pinv @ (a_ref[:k] - self._jdot_qdot[:k] - J_task @ u_null) + u_null
         b = self._h2_motion + data.g[6:]
-        return self._finish(u_fast, self._zero_n, estimate, data.M22, b)
+        return self._finish(u_fast, estimate, data.M22, b)

@@ -31,9 +31,8 @@ class TaskInverse:
     the factor positive definite), :meth:`apply` applies it with one Cholesky solve (fast
     rate). For a ``rows x cols`` matrix; the compiled ``DampedInverse``."""
 
-    def __init__(self, rows: int, cols: int, threshold: float, damping: float,
-                 floor: float = 1e-12):
-        self.core = _core.DampedInverse(rows, cols, threshold, damping, floor)
+    def __init__(self, rows: int, cols: int, threshold: float, damping: float):
+        self.core = _core.DampedInverse(rows, cols, threshold, damping)  # the floor: 1e-12
         self._out = np.zeros((cols, rows))
 
     @property
@@ -64,7 +63,7 @@ def sr_pinv(A: np.ndarray, threshold: float, damping: float) -> tuple[np.ndarray
     ``u_slow``'s inverse)."""
     rows, cols = A.shape
     inverse = _core.DampedInverse(rows, cols, threshold, damping, 0.0, True)
-    s_min = inverse.update(np.ascontiguousarray(A, dtype=float))
+    s_min = inverse.update(A)  # nanobind converts the dtype and order where needed
     out = np.empty((cols, rows))
     inverse.apply_svd(out)
     return out, s_min

@@ -47,7 +47,7 @@ class Reach:
         ``(None, why)``."""
         m, d = self.model, self.data
         lo, hi = m.q_min + margin, m.q_max - margin
-        q = np.clip(np.array(q0, float), lo, hi)
+        q = np.clip(q0, lo, hi)  # a new array, float (the limits are)
         e = np.zeros(6)
         best, since = math.inf, 0
         for _ in range(self.iterations):

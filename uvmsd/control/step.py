@@ -176,16 +176,17 @@ class ControlStep:
         self._lazy = (joints.q, joints.qdot, joint_age)
         return self.law.output()
 
-    def __call__(self, t: float, meas: Measurements, ref: ToolReference, slow: bool,
-                 joint_age: float = 0.0, stale_position: bool = False,
-                 stale_attitude: bool = False) -> ControlOutput:
-        """One tick: estimate, evaluate, control (real-time; never raises for bad inputs);
-        a stale vehicle state turns u_slow off."""
-        if self.fusable and not (stale_position or stale_attitude):
-            return self.fused(t, meas, ref, slow, joint_age)
-        est = self.estimate = self.state(t, meas, joint_age, stale_position, stale_attitude)
+    def __call__(self, t: float, meas: Measurements, ref: ToolReference,
+                 slow: bool) -> ControlOutput:
+        """One tick on a fresh vehicle state (lock-step runs and benches): estimate, evaluate,
+        control (real-time; never raises for bad inputs). The daemon's tick, which also meets
+        stale states and joint ages, composes :meth:`state`, :meth:`evaluate`, :meth:`control`
+        and :meth:`fused` itself."""
+        if self.fusable:
+            return self.fused(t, meas, ref, slow)
+        est = self.estimate = self.state(t, meas)
         self.evaluate(est)
-        return self.control(t, est, ref, slow, stale_position or stale_attitude)
+        return self.control(t, est, ref, slow)
 
 
 _PARTS = (slice(0, 3), slice(3, 6))  # position, attitude of eta (and their rates in nu)

@@ -29,7 +29,7 @@ def damped_pinv(A: np.ndarray, damping: float = 1e-3) -> np.ndarray:
     inverse = _core.DampedInverse(rows, cols, 1.0, 0.0)
     inverse.fix(damping**2)
     out = np.empty((cols, rows))
-    inverse.apply(np.ascontiguousarray(A, dtype=float), out)
+    inverse.apply(A, out)  # nanobind converts the dtype and order where needed
     return out
 
 
