@@ -165,6 +165,26 @@ def test_settings_reject_bad_values(kwargs):
         ControlSettings(**kwargs)
 
 
+@pytest.mark.parametrize(("value", "names"), [
+    (5, ("r",)), ("q", ("q",)), (("p", "u"), ("u", "p")), ((0, 5, "w"), ("u", "w", "r")),
+])
+def test_damp_dofs_take_indices_and_names_in_dof_order(value, names):
+    assert ControlSettings(damp_dofs=value).damp_dofs == names
+
+
+@pytest.mark.parametrize(("value", "message"), [
+    (6, "expected 0..5 or one of u v w p q r, found 6"),
+    (True, "expected 0..5 or one of u v w p q r, found True"),
+    (("x",), "expected 0..5 or one of u v w p q r, found 'x'"),
+    (("u", 0), "expected distinct DOF, at least one, found ('u', 0)"),
+    ((), "expected distinct DOF, at least one, found ()"),
+])
+def test_damp_dofs_refusals_name_the_value(value, message):
+    with pytest.raises(ValueError) as err:
+        ControlSettings(damp_dofs=value)
+    assert str(err.value) == f"damp_dofs: {message}"
+
+
 def test_make_controller_names(model):
     for name in NAMES:
         assert make_controller(name, model, ControlSettings()).name == name

@@ -20,7 +20,7 @@ from ..model import ModelData, UvmsModel, _core, configuration, evaluate
 from . import make_controller
 from .estimator import VehicleEstimator, estimate
 from .joint_hold import JointHoldLaw, JointOutput
-from .linalg import finite
+from .linalg import finite, wrap_angle
 from .settings import ControlSettings
 from .two_time_scale import TwoTimeScaleController
 from .types import ControlOutput, StateEstimate, ToolReference
@@ -120,7 +120,7 @@ class ControlStep:
             elif self._stale[k]:  # fresh again: the held value is replaced in one step
                 d = est.eta[part] - self._eta_held[part]
                 if k == 1:
-                    d = (d + math.pi) % (2 * math.pi) - math.pi
+                    d = wrap_angle(d)
                 self.rejoin_step[k] = math.sqrt(float(d @ d))
             self._stale[k] = stale
         return est

@@ -170,7 +170,7 @@ class TwoTimeScaleController:
         """Start a run at ``estimate`` (not real-time critical): ``q_0`` (unless configured),
         ``eta_d`` (when ``eta_d_source`` is ``reset``), the held terms and the counters."""
         self.core.reset(estimate.eta, estimate.nu, estimate.q, estimate.qdot)
-        self._python_fault, self._python_faults, self._core_faults_then = "", 0, 0
+        self._python_fault, self._python_faults = "", 0  # _core_faults_then: set with a fault
         self._static_0[:] = np.nan
 
     def update_slow(self, t: float, estimate: StateEstimate, data: ModelData) -> None:
