@@ -148,8 +148,17 @@ def test_from_settings():
         ControlSettings(vehicle_prediction="model", prediction_blend=0.5, max_prediction=0.3)
     )
     assert (est.mode, est.blend, est.max_prediction) == ("model", 0.5, 0.3)
-    with pytest.raises(ValueError):
+    default = VehicleEstimator()
+    assert (default.mode, default.blend, default.max_prediction) == (
+        "constant_velocity", 1.0, ControlSettings().max_prediction)
+    with pytest.raises(ValueError) as err:
         VehicleEstimator("kalman")  # type: ignore[arg-type]
+    assert str(err.value) == "mode: expected hold, constant_velocity or model, found 'kalman'"
+    for blend in (0.0, 1.5, math.nan):
+        with pytest.raises(ValueError) as err:
+            VehicleEstimator(blend=blend)
+        assert str(err.value) == f"blend: expected (0, 1], found {blend}"
+    assert VehicleEstimator(blend=1.0).blend == 1.0
 
 
 def test_update_passes_the_joints_and_eq51_takes_the_vehicle_wrench():

@@ -152,16 +152,19 @@ def test_an_exception_in_a_compiled_call_is_a_counted_fault_never_a_raise(model)
     data = _data(model, est)
     ref = ToolReference(p=data.p_e.copy(), R=data.R_e.copy())
     c = make_controller("two_time_scale", model, ControlSettings(
-        K_v=(40.0,) * 6, eta_d_source="setpoint", eta_d=(0.0,) * 6))  # off its setpoint
+        K_v=(40.0,) * 6, eta_d_source="setpoint", eta_d=(0.0,) * 6,  # off its setpoint
+        u_slow_gate_on=0.0, u_slow_gate_off=0.0))  # u_slow on
     c.reset(est, ref)
     c.update_slow(0.0, est, data)
-    assert np.abs(c.tau_v).max() > 1e-3
+    assert np.abs(c.tau_v).max() > 1e-3 and np.abs(c.u_slow).max() > 1e-3
     broken = ToolReference(p=None, R=data.R_e.copy())
     for k in (1, 2):
         out = c.update_fast(0.002 * k, est, broken, data)
         assert out.fault and c.fault_count == k and c.last_fault.startswith("update_fast: ")
         np.testing.assert_array_equal(out.tau_m, np.zeros(model.n))
+        np.testing.assert_array_equal(out.tau_v, np.zeros(6))  # not passive: a zero wrench
     c.update_slow(0.02, StateEstimate(est.eta, est.nu, None, est.qdot), data)
     assert c.fault_count == 3 and c.last_fault.startswith("update_slow: ")
     np.testing.assert_array_equal(c.tau_v, np.zeros(6))
+    np.testing.assert_array_equal(c.u_slow, np.zeros(model.n))
     assert c.update_fast(0.024, est, ref, data).fault is False  # the next good tick is normal

@@ -302,6 +302,10 @@ def test_the_reaction_feedforward_keeps_the_start_attitude_and_the_start_posture
             - sigma_m(model, work, configuration(est.eta, est.q), zero, zero))
     assert np.abs(want).max() > 0.1  # N, N m: the arm's weight moved
     np.testing.assert_allclose(c.core.static_change, want, atol=1e-12)
+    off = make_controller("no_damping", model, Settings(K_v=(40.0,) * 6))  # no feed-forward:
+    _run(off, est, data)  # its Newton-Euler pass is not run at all
+    off.update_slow(0.02, moved, data)
+    np.testing.assert_array_equal(off.core.static_change, np.zeros(6))
 
 
 # ------------------------------------------------------------------------ the damping map's plants

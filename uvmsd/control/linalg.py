@@ -84,7 +84,7 @@ def so3_exp(phi: np.ndarray) -> np.ndarray:
     """Rotation matrix of a rotation vector ``phi`` (rad): the SO(3) exp map (Rodrigues; the
     compiled ``cpp/motion.cpp``)."""
     R = np.empty((3, 3))
-    _core.so3_exp(np.asarray(phi, dtype=float).tolist(), R)
+    _core.so3_exp(np.asarray(phi).tolist(), R)
     return R
 
 

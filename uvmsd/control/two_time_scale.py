@@ -179,8 +179,7 @@ class TwoTimeScaleController:
         s = self.settings
         try:
             if s.reaction_feedforward and estimate.vehicle_age <= s.max_prediction:
-                with np.errstate(all="ignore"):
-                    self.core.static_change[:] = self._static_change(estimate, data)
+                self.core.static_change[:] = self._static_change(estimate, data)
             self.core.slow(t, estimate.eta, estimate.nu, estimate.q, estimate.qdot,
                            estimate.vehicle_age, data.core)
         except Exception as e:  # real-time path: a status, never a raise
