@@ -71,7 +71,7 @@ def law_settings(model: UvmsModel, settings: ControlSettings, damping: bool) -> 
     c.damping = damping
     c.passive, c.vehicle_feedback = s.passive, s.vehicle_feedback
     c.eta_d_from_reset = s.eta_d_source == "reset"
-    c.dofs = np.array(s.damp_indices(model.n), dtype=np.int32)
+    c.dofs = np.asarray(s.damp_indices(model.n))  # nanobind converts to the core's types
     c.gate_on, c.gate_off = s.u_slow_gate_on, s.u_slow_gate_off
     c.coupling_threshold, c.u_slow_limit = s.coupling_threshold, s.u_slow_limit
     c.u_slow_static, c.u_slow_drag = s.u_slow_static, s.u_slow_drag
@@ -81,8 +81,8 @@ def law_settings(model: UvmsModel, settings: ControlSettings, damping: bool) -> 
     c.reaction_delay, c.reaction_filter = s.reaction_delay, s.reaction_filter
     c.wrench_lag, c.max_prediction = s.wrench_lag, s.max_prediction
     c.has_q_0 = s.q_0 is not None
-    c.q_0 = np.array(s.q_0 if s.q_0 is not None else np.zeros(model.n), dtype=float)
-    c.eta_d = np.array(s.eta_d, dtype=float)
+    c.q_0 = np.asarray(s.q_0 if s.q_0 is not None else np.zeros(model.n))
+    c.eta_d = np.asarray(s.eta_d)
     c.limits = limits(model, s)
     return c
 
@@ -107,20 +107,16 @@ class TwoTimeScaleController:
         if settings.q_0 is not None and len(settings.q_0) != n:
             raise ValueError(f"q_0: expected {n} values (one per joint), found {len(settings.q_0)}")
         self.model, self.settings = model, settings
-        self.active_damping = damping
         if not damping:
             self.name = "no_damping"
         self.dofs = settings.damp_indices(model.n)
-        self.task_rows = 6 if settings.task == "pose" else 3
         self.K_P, self.K_D, self.K_d = as6(settings.K_P), as6(settings.K_D), as6(settings.K_d)
-        self.K_v, self.K_vd, self.K_p = as6(settings.K_v), as6(settings.K_vd), as6(settings.K_p)
         law = self.core = _core.TwoTimeScale(model.core, law_settings(model, settings, damping))
         self.q_0, self.eta_d, self.u_slow = law.q_0, law.eta_d, law.u_slow
         self._tau_v = None if settings.passive else law.tau_v
         self._out = (law.out_tau_m, law.out_tau_v, law.out_u_fast, law.out_u_slow, law.out_u)
         self._python_fault = ""  # why the last update raised before the core ran
-        self._python_faults = 0
-        self._core_faults_then = 0  # the core's count then: which reason is the newer
+        self._python_faults = 0  # with _core_faults_then, the core's count then (set by _fault)
         self._static_0 = np.full(6, np.nan)  # sigma_m at rest at the first fresh slow tick
         self._eta_0 = np.zeros(6)  # the vehicle pose then
 
@@ -170,7 +166,7 @@ class TwoTimeScaleController:
         """Start a run at ``estimate`` (not real-time critical): ``q_0`` (unless configured),
         ``eta_d`` (when ``eta_d_source`` is ``reset``), the held terms and the counters."""
         self.core.reset(estimate.eta, estimate.nu, estimate.q, estimate.qdot)
-        self._python_fault, self._python_faults = "", 0  # _core_faults_then: set with a fault
+        self._python_fault, self._python_faults = "", 0
         self._static_0[:] = np.nan
 
     def update_slow(self, t: float, estimate: StateEstimate, data: ModelData) -> None:
