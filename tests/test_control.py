@@ -185,6 +185,27 @@ def test_damp_dofs_refusals_name_the_value(value, message):
     assert str(err.value) == f"damp_dofs: {message}"
 
 
+@pytest.mark.parametrize(("kwargs", "message"), [
+    ({"u_slow_limit": 0.0}, "u_slow_limit: expected a finite number > 0, found 0.0"),
+    ({"damping": -0.1}, "damping: expected a finite number >= 0, found -0.1"),
+    ({"posture_K": float("inf")}, "posture_K: expected a finite number >= 0, found inf"),
+])
+def test_settings_refusals_name_the_bound(kwargs, message):
+    with pytest.raises(ValueError) as err:
+        ControlSettings(**kwargs)
+    assert str(err.value) == message
+    assert ControlSettings(damping=0.0).damping == 0.0  # >= 0 admits its bound
+
+
+def test_gains_are_read_only_float_vectors():
+    from uvmsd.control.base import as6
+
+    gains = as6((1, 2, 3, 4, 5, 6))
+    assert gains.dtype == np.float64 and gains.shape == (6,)
+    with pytest.raises(ValueError, match="read-only"):
+        gains[0] = 0.0
+
+
 def test_make_controller_names(model):
     for name in NAMES:
         assert make_controller(name, model, ControlSettings()).name == name

@@ -164,7 +164,7 @@ def test_the_baseline_takes_q_0_eta_d_and_eq66_from_its_settings(locked):
         if settings.K_v[0] > 0:  # held from reset on: Eq. 48 needs no model
             np.testing.assert_allclose(c.tau_v, want, rtol=1e-12, atol=1e-12)
         c.update_slow(0.0, est, data)
-        assert c.tau_v.shape == (6,)
+        assert c.tau_v.shape == (6,) and c.fault_count == 0
         np.testing.assert_allclose(c.tau_v, want, rtol=1e-12, atol=1e-12)
         assert settings.reaction_feedforward or np.abs(want).max() > 1.0
 

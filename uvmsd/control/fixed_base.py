@@ -49,7 +49,7 @@ class FixedBaseController(Controller):
     def _reset(self, estimate: StateEstimate) -> None:
         eta = estimate.eta
         self._R0 = rotation_rpy(eta[3], eta[4], eta[5])
-        self._x0 = np.array(eta[:3], dtype=float)
+        self._x0 = np.array(eta[:3])  # a copy
         self._h2_motion[:] = 0.0
         self._jdot_qdot[:] = 0.0
 

@@ -77,7 +77,7 @@ def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
 def so3_log(R: np.ndarray) -> np.ndarray:
     """Rotation vector ``theta * axis`` of a rotation matrix (the SO(3) log map, ``theta`` in
     ``[0, pi]``); exact near the identity and at ``theta = pi``."""
-    return np.array(_core.so3_log(np.ascontiguousarray(R, dtype=float)))
+    return np.array(_core.so3_log(np.asarray(R)))  # nanobind converts the dtype and order
 
 
 def so3_exp(phi: np.ndarray) -> np.ndarray:
