@@ -32,7 +32,7 @@ from uvmsd.control import (
 from uvmsd.control.linalg import orientation_error, so3_log, sr_pinv, wrap_angle
 from uvmsd.control.settings import ControlSettings as Settings
 from uvmsd.model import ModelData, build_model, configuration, evaluate, forward_dynamics
-from uvmsd.model.kinematics import J_v_inv, rotation_rpy, rpy_from_rotation
+from uvmsd.model.kinematics import J_v_inv, rotation_rpy, rpy_from_quaternion
 
 
 def ControlSettings(**kwargs) -> Settings:
@@ -582,7 +582,7 @@ def _closed_loop(model, name, task, step, T=2.0):
 
 
 def _rpy(qpin):
-    return rpy_from_rotation(pin.Quaternion(qpin[6], *qpin[3:6]).toRotationMatrix())
+    return rpy_from_quaternion(*qpin[3:7])
 
 
 @pytest.mark.parametrize(

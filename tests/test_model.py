@@ -362,6 +362,51 @@ def test_lambda_and_pseudo_inverse(seed):
     close(J @ terms.J_pinv(c.eta, d), np.eye(12), rtol=1e-2, scale=1.0)
 
 
+def test_coupling_margin_values_on_a_known_matrix():
+    """``M12`` built from its SVD: the rank, the required rows and the extreme singular values
+    of the chosen rows; fewer columns than rows: the missing singular values are 0."""
+    rng = np.random.default_rng(3)
+    U, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+    V, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+    s = np.array([5.0, 4.0, 3.0, 2.0, 1.0, 0.5])
+    M12 = U @ np.diag(s) @ V.T
+    m = terms.coupling_margin(M12)
+    assert (m.rank, m.required, m.holds) == (6, 6, True)
+    assert m.sigma_max == pytest.approx(5.0, rel=1e-12)
+    assert m.sigma_min == pytest.approx(0.5, rel=1e-12)
+    sub = terms.coupling_margin(M12, dofs=(1, 4))
+    s_sub = np.linalg.svd(M12[[1, 4]], compute_uv=False)
+    assert (sub.rank, sub.required) == (2, 2)
+    assert (sub.sigma_max, sub.sigma_min) == pytest.approx((s_sub[0], s_sub[1]), rel=1e-12)
+    thin = terms.coupling_margin(M12[:, :4])  # a 4-joint arm, 6 rows asked
+    assert (thin.rank, thin.required, thin.holds, thin.sigma_min) == (4, 6, False, 0.0)
+    singular = terms.coupling_margin(U @ np.diag([2.0, 1.0, 1e-9, 0, 0, 0]) @ V.T)
+    assert singular.rank == 2 and singular.sigma_min == pytest.approx(0.0, abs=1e-12)
+
+
+def test_pinocchio_data_follows_every_evaluation():
+    """``data.pin`` (the named terms' forward kinematics) is that of the last evaluation,
+    whichever entry point made it; ``solve_M`` before any factorization says what it needs."""
+    from uvmsd.model.dynamics import dynamics, solve_M
+
+    c = case(SEEDS[0])
+    states = [random_state(c.rng, c.n) for _ in range(4)]
+    for call, (eta, q, mu) in zip(
+            (lambda qp, mu: evaluate(c.model, c.data, qp, mu),
+             lambda qp, mu: dynamics(c.model, c.data, qp, mu),
+             lambda qp, mu: forward_dynamics(c.model, c.data, qp, mu, np.zeros(c.nv)),
+             lambda qp, mu: evaluate(c.model, c.data, qp, mu)), states, strict=True):
+        qpin = configuration(eta, q)
+        call(qpin, mu)
+        want = c.model.rigid.createData()
+        pin.forwardKinematics(c.model.rigid, want, qpin)
+        close(c.data.pin.oMi[c.n + 1].homogeneous, want.oMi[c.n + 1].homogeneous, rtol=1e-12)
+    data = ModelData(c.model)
+    with pytest.raises(RuntimeError) as err:
+        solve_M(c.model, data, np.zeros(c.nv))
+    assert str(err.value) == "solve_M needs factorize() or forward_dynamics() after dynamics()"
+
+
 def test_coupling_margin():
     six = case(5, n=6)
     m6 = terms.coupling_margin(six.data.M12)

@@ -74,16 +74,12 @@ def _se3(T: np.ndarray) -> pin.SE3:
 
 
 def _rigid_inertia(body: Any) -> pin.Inertia:
-    return pin.Inertia(
-        float(body.mass), np.array(body.center_of_gravity, float), np.array(body.inertia, float)
-    )
+    return pin.Inertia(float(body.mass), body.center_of_gravity, body.inertia)  # float arrays
 
 
 def _buoyant_point(rho: float) -> Callable[[Any], pin.Inertia]:
     def inertia(body: Any) -> pin.Inertia:
-        return pin.Inertia(
-            -rho * float(body.volume), np.array(body.center_of_buoyancy, float), np.zeros((3, 3))
-        )
+        return pin.Inertia(-rho * float(body.volume), body.center_of_buoyancy, np.zeros((3, 3)))
 
     return inertia
 

@@ -121,13 +121,10 @@ def dynamics(model: UvmsModel, data: ModelData, qpin: np.ndarray, mu: np.ndarray
     return data
 
 
-def hydrodynamic_wrenches(
-    model: UvmsModel, data: ModelData, qpin: np.ndarray, mu: np.ndarray
-) -> np.ndarray:
+def hydrodynamic_wrenches(data: ModelData) -> np.ndarray:
     """Per-body hydrodynamic reaction wrenches ``(N, 6)`` at the CBs (body axes) at
     ``mu_dot = 0``: added-mass Kirchhoff terms with the current, and damping (see module doc),
-    a copy. Those of the last :func:`evaluate` / :func:`dynamics`, which must have been at
-    ``qpin``, ``mu``."""
+    a copy: those of the last :func:`evaluate` / :func:`dynamics` of ``data``."""
     return np.array(data.core.W_hydro)
 
 

@@ -26,12 +26,6 @@ def rotation_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
     )
 
 
-def rpy_from_rotation(R: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`rotation_rpy`: ``[roll, pitch, yaw]`` in rad, pitch in [-pi/2, pi/2]."""
-    pitch = -math.asin(max(-1.0, min(1.0, R[2, 0])))
-    return np.array([math.atan2(R[2, 1], R[2, 2]), pitch, math.atan2(R[1, 0], R[0, 0])])
-
-
 def quaternion_rpy(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
     """Unit quaternion ``(x, y, z, w)`` of :func:`rotation_rpy` (ZYX order)."""
     cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
@@ -100,14 +94,6 @@ def J_v_dot(eta: np.ndarray, nu: np.ndarray) -> np.ndarray:
     Jd[:3, :3] = R @ S
     Jd[3:, 3:] = dT_droll * roll_dot + dT_dpitch * pitch_dot
     return Jd
-
-
-def pose_matrix(xyz: np.ndarray, rpy: np.ndarray) -> np.ndarray:
-    """Homogeneous 4x4 transform from a translation and ZYX roll-pitch-yaw."""
-    T = np.eye(4)
-    T[:3, :3] = rotation_rpy(*rpy)
-    T[:3, 3] = xyz
-    return T
 
 
 def dh_tail(a: float, alpha: float, d: float) -> np.ndarray:

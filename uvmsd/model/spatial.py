@@ -39,7 +39,7 @@ def skew(a: np.ndarray) -> np.ndarray:
 
 def crm(v: np.ndarray) -> np.ndarray:
     """Motion cross-product operator: ``crm(v) m = v x m`` for twists, ``[lin; ang]`` order."""
-    return (np.asarray(v, dtype=float) @ _CRM_BASIS).reshape(6, 6)
+    return (np.asarray(v) @ _CRM_BASIS).reshape(6, 6)
 
 
 def crf(v: np.ndarray) -> np.ndarray:
@@ -53,7 +53,7 @@ def crf(v: np.ndarray) -> np.ndarray:
 
 def crf_bar(f: np.ndarray) -> np.ndarray:
     """The operator with ``crf_bar(f) v = crf(v) f`` (the paper's ``A'`` of Eq. 15)."""
-    f = np.asarray(f, dtype=float)
+    f = np.asarray(f)
     out = np.zeros((6, 6))
     s1, s2 = skew(f[:3]), skew(f[3:])
     out[:3, 3:] = -s1

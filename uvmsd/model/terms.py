@@ -97,7 +97,7 @@ def J_pinv(eta: np.ndarray, data: ModelData, damping: float = 1e-3) -> np.ndarra
 def M_v(model: UvmsModel) -> np.ndarray:
     """Vehicle inertia ``M_v`` (Eq. 36): rigid body at the body origin plus its added mass."""
     v = model.plant.vehicle
-    X = motion_transform(np.eye(3), np.asarray(v.center_of_buoyancy, float))
+    X = motion_transform(np.eye(3), v.center_of_buoyancy)
     return spatial_inertia(v.mass, v.center_of_gravity, v.inertia) + X.T @ v.added_mass @ X
 
 
@@ -117,7 +117,7 @@ def mass_blocks(model: UvmsModel, data: ModelData) -> MassBlocks:
     return MassBlocks(Mv, data.M11 - Mv, data.M12.copy(), data.M22.copy())
 
 
-def _hydro_velocities(model: UvmsModel, data: ModelData, mu: np.ndarray) -> np.ndarray:
+def _hydro_velocities(data: ModelData, mu: np.ndarray) -> np.ndarray:
     return (data.J_hydro @ mu).reshape(-1, 6)
 
 
@@ -129,7 +129,7 @@ def coriolis_matrix(model: UvmsModel, data: ModelData, qpin: np.ndarray, mu: np.
     absolute: with a current, ``h`` also holds the relative-flow terms (see dynamics module).
     """
     C = pin.computeCoriolisMatrix(model.rigid, data.pin, qpin, mu).copy()
-    V = _hydro_velocities(model, data, mu)
+    V = _hydro_velocities(data, mu)
     J = data.J_hydro
     Jd = hydro_jacobian_time_variation(model, data, qpin, mu)
     for k, M_A in enumerate(model.hydro_added_mass):
@@ -143,8 +143,7 @@ def coriolis_matrix(model: UvmsModel, data: ModelData, qpin: np.ndarray, mu: np.
 def damping_matrix(model: UvmsModel, data: ModelData, mu: np.ndarray) -> np.ndarray:
     """``D(q, mu) = sum_i J_i^T diag(D_lin + D_quad o |v_r,i|) J_i`` (Eq. 38); positive
     semi-definite, so damping only dissipates. ``D mu`` is the damping force without current."""
-    mu_r = mu - data.mu_c if model.has_current else mu
-    V = _hydro_velocities(model, data, mu_r)
+    V = _hydro_velocities(data, mu - data.mu_c)  # mu_c: zero without a current
     d = model.hydro_linear_damping + model.hydro_quadratic_damping * np.abs(V.ravel())
     return data.J_hydro.T @ (d[:, None] * data.J_hydro)
 
@@ -165,7 +164,7 @@ def sigma_m(
     zero = np.zeros(model.nv)
     pin.rnea(model.buoyancy, buoy, qpin, zero, zero)
     sigma = sigma + buoy.liMi[first].act(buoy.f[first]).vector
-    wrenches = hydrodynamic_wrenches(model, data, qpin, mu)
+    wrenches = hydrodynamic_wrenches(data)
     accel = (data.J_hydro @ mu_dot).reshape(-1, 6)
     wrenches = wrenches + (model.hydro_added_mass @ accel[..., None])[..., 0]
     for k, frame in enumerate(model.hydro_frames):
