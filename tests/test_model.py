@@ -135,6 +135,24 @@ def test_matches_reference_some_bodies_dry(seed):
     close(sigma, c.ref.sigma_m(c.eta, c.q, c.mu, c.mu_dot), scale=np.abs(full).max())
 
 
+def test_a_body_with_any_one_hydrodynamic_term_is_a_hydrodynamic_body():
+    """Added mass alone, linear damping alone or quadratic damping alone each make a body one
+    of the stack (its CB frame and terms), and the model stays the reference's."""
+    plant = random_plant(SEEDS[0], current=True)
+    arm = plant.manipulator
+    dry = [without_hydrodynamics(k) for k in arm.links]
+    ones = np.ones(6)
+    dry[0] = dataclasses.replace(dry[0], added_mass=arm.links[0].added_mass)
+    dry[1] = dataclasses.replace(dry[1], linear_damping=ones)
+    dry[2] = dataclasses.replace(dry[2], quadratic_damping=ones)
+    plant = dataclasses.replace(plant, vehicle=without_hydrodynamics(plant.vehicle),
+                                manipulator=dataclasses.replace(arm, links=tuple(dry)))
+    c = Case(plant, SEEDS[0])
+    assert len(c.model.hydro_frames) == 3
+    close(c.data.M, c.ref.mass_matrix(c.q))
+    close(c.data.h, c.ref.h(c.eta, c.q, c.mu))
+
+
 @pytest.mark.parametrize("seed", SEEDS)
 def test_reference_sanity(seed):
     # the reference is a test oracle; check it on one thing it must get right by construction

@@ -99,7 +99,7 @@ def _tree(plant: Any, inertia_of: Callable[[Any], pin.Inertia]) -> pin.Model:
     # divides by max(total mass, eps) and so breaks the negative buoyancy masses
     model.inertias[parent] = inertia_of(vehicle)
     _add_frame(model, "vehicle", parent, pin.SE3.Identity())
-    previous_tail = np.asarray(arm.mount.homogeneous, float)
+    previous_tail = arm.mount.homogeneous
     for link in arm.links:
         placement = previous_tail @ rot_z(float(link.dh.theta_offset))
         joint = model.addJoint(parent, pin.JointModelRZ(), _se3(placement), link.name)
@@ -107,7 +107,7 @@ def _tree(plant: Any, inertia_of: Callable[[Any], pin.Inertia]) -> pin.Model:
         model.inertias[joint] = inertia_of(link).se3Action(_se3(tail))
         _add_frame(model, link.name + "_dh", joint, _se3(tail))
         parent, previous_tail = joint, tail
-    tool = previous_tail @ np.asarray(arm.end_effector.homogeneous, float)
+    tool = previous_tail @ arm.end_effector.homogeneous
     _add_frame(model, "tool", parent, _se3(tool))
     return model
 

@@ -87,5 +87,5 @@ def spatial_inertia(mass: float, com: np.ndarray, inertia_com: np.ndarray) -> np
     M[:3, :3] = mass * np.eye(3)
     M[:3, 3:] = -mass * S
     M[3:, :3] = mass * S
-    M[3:, 3:] = np.asarray(inertia_com, dtype=float) - mass * S @ S
+    M[3:, 3:] = inertia_com - mass * S @ S
     return M
