@@ -13,6 +13,7 @@ import numpy as np
 from tests.reference_model import so3_log
 from uvmsd.model import ModelData, UvmsModel
 from uvmsd.model.kinematics import J_v, J_v_dot, J_v_inv
+from uvmsd.model.spatial import motion_transform
 from uvmsd.model.terms import CouplingMargin, coupling_margin
 
 _TWO_PI = 2.0 * math.pi
@@ -200,7 +201,7 @@ def vehicle_drag(model: UvmsModel, data: ModelData, nu: np.ndarray) -> np.ndarra
     out = np.zeros(6)
     for k, frame in enumerate(model.hydro_frames):
         if frame < 0:
-            X = model.vehicle_cb_jacobian[:, :6]
+            X = motion_transform(np.eye(3), model.plant.vehicle.center_of_buoyancy)
             v = X @ (nu - data.mu_c[:6] if model.has_current else nu)
             d_lin = np.reshape(model.hydro_linear_damping, (-1, 6))[k]
             d_quad = np.reshape(model.hydro_quadratic_damping, (-1, 6))[k]

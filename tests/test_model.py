@@ -135,6 +135,16 @@ def test_matches_reference_some_bodies_dry(seed):
     close(sigma, c.ref.sigma_m(c.eta, c.q, c.mu, c.mu_dot), scale=np.abs(full).max())
 
 
+def test_an_arm_without_links_is_refused_by_name():
+    from uvmsd.errors import ModelError
+
+    plant = random_plant(SEEDS[0])
+    bare = dataclasses.replace(plant, manipulator=dataclasses.replace(plant.manipulator, links=()))
+    with pytest.raises(ModelError) as err:
+        build_model(bare)
+    assert str(err.value) == "the manipulator needs at least one link"
+
+
 def test_a_body_with_any_one_hydrodynamic_term_is_a_hydrodynamic_body():
     """Added mass alone, linear damping alone or quadratic damping alone each make a body one
     of the stack (its CB frame and terms), and the model stays the reference's."""

@@ -24,7 +24,6 @@ import pinocchio as pin
 from ..errors import ModelError
 from . import _core
 from .kinematics import dh_tail, rot_z
-from .spatial import motion_transform
 
 _HYDRO_EPS = 0.0  # a body is "hydrodynamic" when any added-mass or damping entry is non-zero
 
@@ -48,7 +47,6 @@ class UvmsModel:
     hydro_added_mass: np.ndarray  # (N, 6, 6) at each CB, body axes
     hydro_linear_damping: np.ndarray  # (6N,) stacked per body
     hydro_quadratic_damping: np.ndarray  # (6N,)
-    vehicle_cb_jacobian: np.ndarray  # (6, nv) constant local Jacobian of the vehicle's CB
     current: np.ndarray  # (3,) inertial NED, m/s
     has_current: bool
     q_min: np.ndarray
@@ -129,16 +127,11 @@ def build_model(plant: Any) -> UvmsModel:
     rigid = _tree(plant, _rigid_inertia)
     buoyancy = _tree(plant, _buoyant_point(rho))
     n = len(links)
-    nv = 6 + n
 
     link_frames = tuple(rigid.getFrameId(link.name + "_dh") for link in links)
     hydro_frames: list[int] = []
     added, lin, quad = [], [], []
-    vehicle = plant.vehicle
-    X_cb = motion_transform(np.eye(3), np.asarray(vehicle.center_of_buoyancy, float))
-    vehicle_cb_jacobian = np.zeros((6, nv))
-    vehicle_cb_jacobian[:, :6] = X_cb
-    bodies = [(vehicle, -1), *zip(links, link_frames, strict=True)]
+    bodies = [(plant.vehicle, -1), *zip(links, link_frames, strict=True)]
     for body, dh_frame in bodies:
         if not _is_hydrodynamic(body):
             continue
@@ -173,7 +166,6 @@ def build_model(plant: Any) -> UvmsModel:
         hydro_added_mass=added_arr,
         hydro_linear_damping=lin_arr.reshape(6 * N),
         hydro_quadratic_damping=quad_arr.reshape(6 * N),
-        vehicle_cb_jacobian=vehicle_cb_jacobian,
         current=current,
         has_current=bool(np.any(current != 0.0)),
         q_min=limits("min"),
