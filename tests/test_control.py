@@ -189,6 +189,15 @@ def test_damp_dofs_refusals_name_the_value(value, message):
     ({"u_slow_limit": 0.0}, "u_slow_limit: expected a finite number > 0, found 0.0"),
     ({"damping": -0.1}, "damping: expected a finite number >= 0, found -0.1"),
     ({"posture_K": float("inf")}, "posture_K: expected a finite number >= 0, found inf"),
+    ({"K_P": (1.0, 2.0)}, "K_P: expected 1 or 6 numbers, found 2"),
+    ({"K_D": -1.0},
+     "K_D: expected finite numbers >= 0, found (-1.0, -1.0, -1.0, -1.0, -1.0, -1.0)"),
+    ({"eta_d": (0, 0, 0)}, "eta_d: expected 6 finite numbers, found (0, 0, 0)"),
+    ({"eta_d": (0, 0, 0, 0, 0, math.nan)},
+     "eta_d: expected 6 finite numbers, found (0, 0, 0, 0, 0, nan)"),
+    ({"q_0": (0, math.nan)}, "q_0: expected finite numbers, found (0, nan)"),
+    ({"prediction_blend": 1.5}, "prediction_blend: expected (0, 1], found 1.5"),
+    ({"task": "orientation"}, "task: expected one of ('pose', 'position'), found 'orientation'"),
 ])
 def test_settings_refusals_name_the_bound(kwargs, message):
     with pytest.raises(ValueError) as err:
