@@ -131,20 +131,20 @@ def build_model(plant: Any) -> UvmsModel:
     link_frames = tuple(rigid.getFrameId(link.name + "_dh") for link in links)
     hydro_frames: list[int] = []
     added, lin, quad = [], [], []
-    bodies = [(plant.vehicle, -1), *zip(links, link_frames, strict=True)]
+    bodies = [(plant.vehicle, None), *zip(links, link_frames, strict=True)]
     for body, dh_frame in bodies:
         if not _is_hydrodynamic(body):
             continue
-        if dh_frame < 0:
+        if dh_frame is None:  # the vehicle: its CB terms ride on the free-flyer
             hydro_frames.append(-1)
         else:
             f = rigid.frames[dh_frame]
-            cb = f.placement * pin.SE3(np.eye(3), np.asarray(body.center_of_buoyancy, float))
+            cb = f.placement * pin.SE3(np.eye(3), body.center_of_buoyancy)
             name = rigid.names[f.parentJoint] + "_cb"
             hydro_frames.append(_add_frame(rigid, name, f.parentJoint, cb))
-        added.append(np.asarray(body.added_mass, float))
-        lin.append(np.asarray(body.linear_damping, float))
-        quad.append(np.asarray(body.quadratic_damping, float))
+        added.append(body.added_mass)  # float arrays (the config's)
+        lin.append(body.linear_damping)
+        quad.append(body.quadratic_damping)
     N = len(hydro_frames)
     current = np.array(plant.environment.current, float).reshape(3)
     added_arr = np.array(added).reshape(N, 6, 6)
