@@ -202,9 +202,10 @@ class CouplingMargin:
 def coupling_margin(
     M12: np.ndarray, dofs: tuple[int, ...] = (0, 1, 2, 3, 4, 5), rtol: float = 1e-6
 ) -> CouplingMargin:
-    """Rank and singular values of ``M12`` restricted to vehicle DOF ``dofs`` (Eq. 57)."""
+    """Rank and singular values of ``M12`` restricted to vehicle DOF ``dofs`` (Eq. 57; at
+    least one DOF: ``damp_dofs`` admits no empty set)."""
     s = np.linalg.svd(M12[list(dofs)], compute_uv=False)
-    smax = float(s[0]) if s.size else 0.0
+    smax = float(s[0])
     rank = int(np.sum(s > rtol * max(smax, 1e-300)))
     smin = float(s[len(dofs) - 1]) if len(s) >= len(dofs) else 0.0
     return CouplingMargin(rank, len(dofs), smin, smax)
