@@ -126,11 +126,13 @@ def test_the_joint_hold_counts_saturated_ticks_and_faults_to_zero(model):
 
 def test_arm_clear_names_the_joints_near_a_limit_and_the_smallest_singular_value(model):
     """Its sigma_min is the numpy SVD's of the arm columns ``J_e[:, 6:]`` (to 1 %, which is
-    what the message's 3 digits carry)."""
-    data = evaluate(model, ModelData(model), configuration(ETA, Q), np.zeros(model.nv))
+    what the message's 3 digits carry), at a posture where dropping a column would move it by
+    10 %."""
+    posture = np.array([0.5, 1.2, 0.6, -0.8, 0.9, 0.3])
+    data = evaluate(model, ModelData(model), configuration(ETA, posture), np.zeros(model.nv))
     sigma = float(np.linalg.svd(data.J_e[:, 6:], compute_uv=False).min())
-    assert arm_clear(model, data, Q, 0.05, 0.99 * sigma) == ""
-    why = arm_clear(model, data, Q, 0.05, 1.01 * sigma)
+    assert arm_clear(model, data, posture, 0.05, 0.99 * sigma) == ""
+    why = arm_clear(model, data, posture, 0.05, 1.01 * sigma)
     assert why == f"near a singularity (sigma_min {sigma:.3g} < {1.01 * sigma:g})"
     q = Q.copy()
     q[1], q[4] = model.q_max[1] - 0.04, model.q_min[4] + 0.01

@@ -192,6 +192,8 @@ def test_the_baseline_counts_saturated_and_limited_ticks_and_flags_each(locked):
             np.testing.assert_array_equal(out.u_slow, np.zeros(6))
             assert c.saturation_count == k * saturated and c.joint_limit_count == k * limited
         np.testing.assert_array_equal(c.u_slow, np.zeros(6))
+        assert c.u_slow_saturated is False and c.u_slow_active is False  # the daemon reads them
+        assert c.u_slow_saturation_count == 0 and c.fault_count == 0 and c.last_fault == ""
 
 
 def test_the_baseline_names_each_fault_and_never_warns(locked):
