@@ -78,7 +78,9 @@ def test_a_degraded_tick_zeroes_the_slow_terms_and_a_plain_one_keeps_them(model,
     ref = _ref(model)
     out = step(0.0, _meas(0.0), ref, slow=True)
     assert out.tau_v is not None and np.abs(out.tau_v).max() > 1.0
+    assert step.estimate.joint_age == 0.0  # the joints' age unless told
     est = step.state(0.002, _meas(0.002))
+    np.testing.assert_array_equal(step.rejoin_step, np.zeros(2))  # nothing came back
     step.evaluate(est)
     out = step.control(0.002, est, ref, slow=True, degraded=True)
     np.testing.assert_array_equal(out.tau_v, np.zeros(6))
