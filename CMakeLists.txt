@@ -26,7 +26,7 @@ find_path(BOOST_INCLUDE_DIR boost/variant.hpp HINTS ${CMEEL_INCLUDE} REQUIRED)
 
 nanobind_add_module(_core NB_STATIC NOMINSIZE cpp/bindings.cpp cpp/model.cpp cpp/plant.cpp
   cpp/laws.cpp cpp/motion.cpp cpp/control.cpp cpp/estimator.cpp cpp/step.cpp
-  cpp/control_bindings.cpp)
+  cpp/control_bindings.cpp cpp/sim.cpp cpp/sim_bindings.cpp)
 target_include_directories(_core SYSTEM PRIVATE
   ${PINOCCHIO_INCLUDE_DIR} ${EIGEN_INCLUDE_DIR} ${BOOST_INCLUDE_DIR})
 # what Pinocchio's own CMake package defines for its users

@@ -2,31 +2,23 @@
 // result arrays Python sees as numpy views, no copy), the entry points named for their
 // equations, and the plant's integrator. Entry points return False on non-finite or missized
 // input and never raise once the arguments have the right types.
-#include <nanobind/nanobind.h>
-#include <nanobind/ndarray.h>
-
 #include "core.hpp"
+#include "ndarray.hpp"
 
 namespace nb = nanobind;
 using namespace nb::literals;
 
 namespace {
 
-using In = nb::ndarray<const double, nb::c_contig, nb::device::cpu>;
+using uvms_nb::In;
+using uvms_nb::view;
 using Out = nb::ndarray<double, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
-using View = nb::ndarray<nb::numpy, double>;
 
 Eigen::Map<const uvms::Vector> vec(const In &a) {
   return {a.data(), Eigen::Index(a.size())};
 }
 
 Eigen::Map<uvms::Vector> vec(Out &a) { return {a.data(), Eigen::Index(a.size())}; }
-
-View view(double *data, std::size_t rows, nb::handle owner) { return View(data, {rows}, owner); }
-
-View view(double *data, std::size_t rows, std::size_t cols, nb::handle owner) {
-  return View(data, {rows, cols}, owner);
-}
 
 template <int R, int C>
 std::vector<Eigen::Matrix<double, R, C, R == 1 || C == 1 ? 0 : Eigen::RowMajor>> stack(
@@ -69,6 +61,7 @@ uvms::Model *make_model(double gravity, const In &placements, const In &rigid_in
 }  // namespace
 
 void bind_control(nb::module_ &m);  // control_bindings.cpp
+void bind_sim(nb::module_ &m);      // sim_bindings.cpp
 
 NB_MODULE(_core, m) {
   m.doc() = "The compiled core of uvmsd: the UVMS model (Eqs. 25, 36-47, 53) and the plant's "
@@ -164,4 +157,5 @@ NB_MODULE(_core, m) {
       .def("reset", &uvms::Plant::reset, "Forget the accelerations after the state was set.");
 
   bind_control(m);
+  bind_sim(m);
 }

@@ -3,24 +3,21 @@
 // flagged safe output) on missized or non-finite input and never raise; the held terms and the
 // outputs are numpy views of the C++ memory.
 #include <nanobind/eigen/dense.h>
-#include <nanobind/nanobind.h>
-#include <nanobind/ndarray.h>
 #include <nanobind/stl/array.h>
 #include <nanobind/stl/tuple.h>
 
 #include "control.hpp"
+#include "ndarray.hpp"
 
 namespace nb = nanobind;
 using namespace nb::literals;
 
 namespace {
 
-using In = nb::ndarray<const double, nb::c_contig, nb::device::cpu>;
+using uvms_nb::In;
+using uvms_nb::view;
 using Out = nb::ndarray<double, nb::c_contig, nb::device::cpu>;
-using View = nb::ndarray<nb::numpy, double>;
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
-
-View view(double *data, std::size_t rows, nb::handle owner) { return View(data, {rows}, owner); }
 
 bool sized(const In &a, std::size_t n) { return a.size() == n; }
 

@@ -9,8 +9,8 @@ A joint drive applies ``tau = clip(tau_cmd, -tau_max, tau_max)`` (N m, the model
 up), applied by :class:`sim.plant.Plant` with its slope so that a small ``v_s`` stays stable.
 The encoder quantizes ``q`` to ``2 pi / counts_per_rev`` and the drive estimates the velocity
 as the first-order low-pass filtered backward difference of the quantized position between two
-samples (one per ``read``, i.e. per control tick, as a drive reports over CAN). Nothing here is
-random.
+samples (one per ``read``, i.e. per control tick, as a drive reports over CAN), in the compiled
+core (``cpp/sim.cpp``, ``_core.Encoders``). Nothing here is random.
 """
 
 from __future__ import annotations
@@ -19,6 +19,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from uvmsd.model import _core
 
 
 @dataclass(frozen=True)
@@ -39,19 +41,6 @@ class JointFriction:
         return torque, slope
 
 
-def saturate(tau: np.ndarray, tau_max: np.ndarray) -> np.ndarray:
-    """Joint torque limit: ``clip(tau, -tau_max, tau_max)`` (N m); non-finite commands -> 0."""
-    if not np.isfinite(tau).all():
-        tau = np.where(np.isfinite(tau), tau, 0.0)
-    return np.clip(tau, -tau_max, tau_max)
-
-
-def quantize(q: np.ndarray, counts_per_rev: int) -> np.ndarray:
-    """Encoder reading of ``q`` (rad): the nearest multiple of ``2 pi / counts_per_rev``."""
-    resolution = 2.0 * math.pi / counts_per_rev
-    return np.round(q / resolution) * resolution
-
-
 class JointActuators:
     """The arm's drives: the applied torque and the encoder-based measurement.
 
@@ -69,15 +58,20 @@ class JointActuators:
         self.tau_max = np.asarray(tau_max, float)
         n = self.tau_max.size
         self.counts_per_rev = int(counts_per_rev)
-        self._omega_c = 2.0 * math.pi * velocity_cutoff_hz
-        self.t = math.nan
+        self._encoders = _core.Encoders(n, self.counts_per_rev, 2.0 * math.pi * velocity_cutoff_hz)
         self.tau = np.zeros(n)
-        self.q = np.zeros(n)
-        self.qdot = np.zeros(n)
+        self.q = self._encoders.q  # views of the encoders' state
+        self.qdot = self._encoders.qdot
+
+    @property
+    def t(self) -> float:
+        """Time (s) of the last encoder sample (NaN before the first)."""
+        return self._encoders.t
 
     def command(self, tau_cmd: np.ndarray) -> np.ndarray:
-        """Apply a torque command (real-time): returns the saturated torque held (N m)."""
-        self.tau[:] = saturate(np.asarray(tau_cmd, float), self.tau_max)
+        """Apply a torque command (real-time): returns the torque held (N m), clipped to
+        ``tau_max``, non-finite entries 0 (the daemon's own clamp, ``_core.clamp_torque``)."""
+        _core.clamp_torque(np.asarray(tau_cmd, float), self.tau_max, self.tau)
         return self.tau
 
     def safe(self) -> None:
@@ -86,19 +80,9 @@ class JointActuators:
 
     def reset(self, q: np.ndarray, t: float = math.nan) -> None:
         """Start the encoders at ``q`` (rad), time ``t`` (s), with zero velocity estimate."""
-        self.q[:] = quantize(np.asarray(q, float), self.counts_per_rev)
-        self.qdot[:] = 0.0
-        self.t = float(t)
+        self._encoders.reset(np.ascontiguousarray(q, float), float(t))
 
     def sample(self, q_true: np.ndarray, t: float) -> None:
-        """One encoder sample of the true ``q`` (rad) at time ``t`` (s) (real-time)."""
-        dt = t - self.t
-        if not dt > 0.0:  # first sample, or no time elapsed
-            if math.isnan(self.t):
-                self.reset(q_true, t)
-            return
-        q = quantize(q_true, self.counts_per_rev)
-        alpha = 1.0 - math.exp(-self._omega_c * dt)  # exact first-order low-pass over dt
-        self.qdot += alpha * ((q - self.q) / dt - self.qdot)
-        self.q[:] = q
-        self.t = t
+        """One encoder sample of the true ``q`` (rad) at time ``t`` (s) (real-time): the first
+        (or one with no time elapsed since the last) only starts the encoders."""
+        self._encoders.sample(q_true, t)

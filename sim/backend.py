@@ -8,7 +8,9 @@ from the wall clock). The first ``read`` after ``configure`` sets the plant's cl
 ``tau_v`` (when not ``None``) to the thruster allocation; without a fresh ``tau_v`` for
 ``thruster_timeout_s`` the thrusters go to zero, as ArduSub's pilot-input failsafe does.
 Randomness (sensor noise, random disturbance) comes from ``SimOptions.seed``: the same seed and
-the same calls give identical trajectories.
+the same calls give identical trajectories. The plant steps of one read run in the compiled core
+(``_core.advance``: the thruster lags, the disturbance rotated into body axes, the Verlet step),
+back in Python only when a vehicle message is due (10-20 Hz).
 """
 
 from __future__ import annotations
@@ -20,12 +22,12 @@ from typing import Any
 import numpy as np
 
 from uvmsd.backend import Backend, Command, JointMeasurement, Lifecycle, Measurements
-from uvmsd.model import ModelData, UvmsModel, build_model, configuration, evaluate
+from uvmsd.model import ModelData, UvmsModel, _core, build_model, configuration, evaluate
 from uvmsd.model.kinematics import rotation_rpy
 
 from .actuators import JointActuators, JointFriction
 from .disturbance import Disturbance, RandomSpec, WaveSpec
-from .plant import Integrator, Plant, TrueState
+from .plant import Plant, TrueState
 from .sensors import SensorSpec, VehicleSensors
 from .thrusters import Thrusters
 
@@ -37,7 +39,6 @@ class SimOptions:
     disturbance."""
 
     plant_rate_hz: float = 1000.0
-    integrator: Integrator = "verlet"
     sensors: SensorSpec = field(default_factory=SensorSpec)
     seed: int = 0
     encoder_counts_per_rev: int = 2**16
@@ -109,7 +110,7 @@ class SimBackend(Backend):
                 np.full(n, opts.joint_coulomb),
                 opts.friction_smoothing,
             )
-        self.plant = Plant(model, self.dt, opts.integrator, friction)
+        self.plant = Plant(model, self.dt, "verlet", friction)
         self.actuators = JointActuators(
             model.tau_max, opts.encoder_counts_per_rev, opts.velocity_cutoff_hz
         )
@@ -202,15 +203,10 @@ class SimBackend(Backend):
         stale = t - self._last_tau_v > self.options.thruster_timeout_s
         if thr is not None and stale and thr.command_thrust.any():
             thr.safe()
-        dist = self.disturbance if self.disturbance.active else None
+        lags = None if thr is None else thr.core
+        core, dist, tau = plant.core, self.disturbance.core, self.actuators.tau
         while plant.t + 0.5 * dt <= t:
-            tau_v = thr.step() if thr is not None else None
-            tau_ext = None
-            if dist is not None:
-                w = dist.wrench(plant.t + 0.5 * dt)  # midpoint of the step
-                Rt = plant.R.T
-                tau_ext = np.concatenate([Rt @ w[:3], Rt @ w[3:]])
-            plant.step(self.actuators.tau, tau_v, tau_ext)
+            plant.t = _core.advance(core, lags, dist, plant.t, t, self.sensors.next_due, tau)
             self._sample(plant.t)
 
     def _sample(self, t: float) -> None:

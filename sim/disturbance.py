@@ -12,6 +12,9 @@ T``, damping neglected), so ``F_0 = A m w^2`` moves it by about ``+-A`` about ``
 Random: per axis a sum of K sinusoids with frequencies drawn uniformly in ``[f_lo, f_hi]`` and
 random phases, amplitudes ``rms sqrt(2 / K)`` so the wrench has the given RMS; band-limited,
 zero mean, smooth, reproducible from the seed.
+
+The wrench is evaluated in the compiled core (``cpp/sim.cpp``, ``_core.Disturbance``), at every
+plant step by the backend's ``_core.advance``.
 """
 
 from __future__ import annotations
@@ -20,6 +23,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from uvmsd.model import _core
 
 
 @dataclass(frozen=True)
@@ -49,13 +54,6 @@ def wave_force_amplitude(amplitude_m: float, mass_kg: float, period_s: float) ->
     return amplitude_m * mass_kg * w * w
 
 
-def wave_wrench(t: float, force_n: float, period_s: float, direction: np.ndarray) -> np.ndarray:
-    """``[F_0 cos(2 pi t / T) d; 0]`` (N, NED): zero impulse over each period."""
-    out = np.zeros(6)
-    out[:3] = force_n * math.cos(2.0 * math.pi * t / period_s) * np.asarray(direction, float)
-    return out
-
-
 class Disturbance:
     """The sum of an optional wave and an optional random wrench; ``wrench(t)`` (NED, N, N m).
 
@@ -72,36 +70,31 @@ class Disturbance:
         self.wave = wave
         self.random = random
         self.wave_force_n = 0.0
-        self._direction = np.zeros(3)
+        direction = np.zeros(3)
         if wave is not None:
             d = np.asarray(wave.direction, float)
-            self._direction = d / np.linalg.norm(d)
+            direction = d / np.linalg.norm(d)
             self.wave_force_n = (
                 float(wave.force_n)
                 if wave.force_n is not None
                 else wave_force_amplitude(wave.amplitude_m, mass_kg, wave.period_s)
             )
-        self._omega = np.zeros((6, 0))
-        self._phase = np.zeros((6, 0))
-        self._amp = np.zeros((6, 0))
+        omega = phase = amp = np.zeros((6, 0))
         if random is not None:
             K = int(random.components)
             lo, hi = random.band_hz
-            self._omega = 2.0 * math.pi * rng.uniform(lo, hi, (6, K))
-            self._phase = rng.uniform(0.0, 2.0 * math.pi, (6, K))
+            omega = 2.0 * math.pi * rng.uniform(lo, hi, (6, K))
+            phase = rng.uniform(0.0, 2.0 * math.pi, (6, K))
             rms = np.r_[random.rms_force_n, random.rms_moment_nm].astype(float)
-            self._amp = np.repeat((rms * math.sqrt(2.0 / K))[:, None], K, axis=1)
+            amp = np.repeat((rms * math.sqrt(2.0 / K))[:, None], K, axis=1)
+        period = 0.0 if wave is None else float(wave.period_s)
+        self.core = _core.Disturbance(self.wave_force_n, period, direction, omega, phase, amp)
 
     @property
     def active(self) -> bool:
         """True when any disturbance is configured."""
-        return self.wave is not None or self.random is not None
+        return self.core.active
 
     def wrench(self, t: float) -> np.ndarray:
         """Disturbance wrench at time ``t`` (s): ``[F; M]`` at the body origin, NED axes."""
-        out = np.zeros(6)
-        if self.wave is not None:
-            out += wave_wrench(t, self.wave_force_n, self.wave.period_s, self._direction)
-        if self.random is not None:
-            out += np.sum(self._amp * np.sin(self._omega * t + self._phase), axis=1)
-        return out
+        return self.core.wrench(float(t))

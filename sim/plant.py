@@ -111,7 +111,7 @@ class Plant:
         self.friction = friction
         n = model.n
         f = friction
-        self._core = _core.Plant(
+        self.core = _core.Plant(
             model.core,
             self.dt,
             np.zeros(n) if f is None else np.broadcast_to(f.viscous, n).astype(float),
@@ -129,22 +129,22 @@ class Plant:
     @property
     def qpin(self) -> np.ndarray:
         """Pinocchio configuration ``[x y z qx qy qz qw q]`` (a view of the core's state)."""
-        return self._core.q
+        return self.core.q
 
     @qpin.setter
     def qpin(self, value: np.ndarray) -> None:
-        self._core.q[:] = value
-        self._core.reset()
+        self.core.q[:] = value
+        self.core.reset()
 
     @property
     def mu(self) -> np.ndarray:
         """``mu = [nu; qdot]`` (a view of the core's state)."""
-        return self._core.mu
+        return self.core.mu
 
     @mu.setter
     def mu(self, value: np.ndarray) -> None:
-        self._core.mu[:] = value
-        self._core.reset()
+        self.core.mu[:] = value
+        self.core.reset()
 
     # ------------------------------------------------------------------ state
 
@@ -218,7 +218,7 @@ class Plant:
         Non-finite inputs leave the state as it was (``verlet``)."""
         if self.integrator == "verlet":
             zero6, zero_n = self._zero6, self._zero_n
-            self._core.step(
+            self.core.step(
                 zero_n if tau_m is None else tau_m,
                 zero6 if tau_v is None else tau_v,
                 zero6 if tau_ext is None else tau_ext,

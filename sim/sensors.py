@@ -55,6 +55,11 @@ class VehicleSensors:
         self._queue.clear()
         self.measurement = VehicleMeasurement()
 
+    @property
+    def next_due(self) -> float:
+        """Plant time (s) at which the next message is to be measured."""
+        return min(self._next_att, self._next_pos)
+
     def due(self, t: float) -> bool:
         """True when a message is to be measured at plant time ``t`` (real-time)."""
         eps = 1e-9

@@ -6,6 +6,9 @@ configuration matrix), so ``tau_v = B T`` with ``B`` (6 x m). A wrench is alloca
 damped pseudo-inverse ``T = B^T (B B^T + lambda^2 I)^-1 tau_v``, saturated at ``max_thrust``
 (uniformly scaled, so the direction of the wrench is kept), and each thruster follows its
 command with the lag ``tau_i T_i_dot + T_i = T_i,cmd``, discretized exactly at the plant step.
+The lags run in the compiled core (``cpp/sim.cpp``, ``_core.ThrusterLags``), which the backend
+steps with the plant (``_core.advance``); ``thrust``, ``command_thrust`` and ``wrench`` are
+views of it.
 """
 
 from __future__ import annotations
@@ -14,6 +17,8 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+
+from uvmsd.model import _core
 
 
 def configuration_matrix(thrusters: Sequence[Any]) -> np.ndarray:
@@ -59,13 +64,11 @@ class Thrusters:
         self.B_pinv = allocation_matrix(self.B, damping)
         self.max_thrust = np.array([float(th.max_thrust) for th in thrusters])
         self.time_constant = np.array([float(th.time_constant) for th in thrusters])
-        self._gain = lag_gain(dt, self.time_constant)
-        m = len(thrusters)
-        self.thrust = np.zeros(m)  # actual thrusts (N)
-        self.command_thrust = np.zeros(m)  # saturated commands (N)
+        self.core = _core.ThrusterLags(self.B, lag_gain(dt, self.time_constant))
+        self.thrust = self.core.thrust  # actual thrusts (N)
+        self.command_thrust = self.core.command  # saturated commands (N)
+        self.wrench = self.core.wrench
         self.saturated = False
-        self.wrench = np.zeros(6)
-        self._idle = True
 
     @property
     def count(self) -> int:
@@ -80,23 +83,17 @@ class Thrusters:
         else:
             T, self.saturated = saturate_thrust(self.B_pinv @ tau_v, self.max_thrust)
             self.command_thrust[:] = T
-        self._idle = False
+        self.core.idle = False
         return self.command_thrust
 
     def safe(self) -> None:
         """Command zero thrust (the lag still runs down)."""
         self.command_thrust[:] = 0.0
         self.saturated = False
-        self._idle = False
+        self.core.idle = False
 
     def step(self) -> np.ndarray:
-        """Advance the lags by one plant step; the resulting wrench (real-time)."""
-        if self._idle:
-            return self.wrench
-        self.thrust += self._gain * (self.command_thrust - self.thrust)
-        self.wrench[:] = self.B @ self.thrust
-        if not self.command_thrust.any() and float(np.max(np.abs(self.thrust), initial=0.0)) < 1e-9:
-            self.thrust[:] = 0.0
-            self.wrench[:] = 0.0
-            self._idle = True
+        """Advance the lags by one plant step; the resulting wrench (real-time). Idle (nothing
+        done, zero wrench) once the command is zero and every ``|T_i| < 1e-9``."""
+        self.core.step()
         return self.wrench

@@ -11,10 +11,11 @@ def test_bench_tick_json_has_the_contract_fields(capsys):
     assert main(["bench", "tick", "--json", "--seconds", "0.5"]) == 0
     result = json.loads(capsys.readouterr().out)
     for key in ("tick_median_us", "tick_p99_us", "plant_step_median_us", "tick_cpu_median_us",
-                "daemon_tick_median_us"):
+                "daemon_tick_median_us", "sim_read_median_us"):
         assert result[key] > 0, key
     assert result["tick_p99_us"] >= result["tick_median_us"]
     assert result["daemon_tick_p99_us"] >= result["daemon_tick_median_us"]
     assert result["controller"] == "two_time_scale" and result["task"] == "pose"
-    assert result["ticks"] > 0 and result["plant_steps"] >= result["ticks"]
+    assert result["sim_read_p99_us"] >= result["sim_read_median_us"]
+    assert result["ticks"] > 0 and result["plant_steps"] == 2 * result["ticks"]  # 1 kHz, 500 Hz
     assert result["faults"] == 0

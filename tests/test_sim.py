@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim.actuators import JointActuators, JointFriction, quantize, saturate
+from sim.actuators import JointActuators, JointFriction
 from sim.backend import SimBackend, SimOptions, passive_equilibrium
-from sim.disturbance import Disturbance, RandomSpec, WaveSpec, wave_wrench
+from sim.disturbance import Disturbance, RandomSpec, WaveSpec
 from sim.plant import Plant
 from sim.sensors import SensorSpec
 from sim.thrusters import Thrusters, configuration_matrix
@@ -211,7 +211,9 @@ def test_actuators_never_exceed_the_torque_limits(model):
     for _ in range(200):
         applied = act.command(1e3 * rng.normal(size=model.n))
         assert np.all(np.abs(applied) <= model.tau_max)
-    assert np.all(saturate(np.array([np.nan, np.inf, -np.inf, 1, 2, 3.0]), model.tau_max)[:3] == 0)
+    bad = np.array([np.nan, np.inf, -np.inf, 1e3, -1e3, 0.5])[: model.n]
+    expected = np.r_[0, 0, 0, model.tau_max[3], -model.tau_max[4], 0.5][: model.n]
+    assert np.array_equal(act.command(bad), expected)
 
 
 def test_encoder_quantization_and_velocity(model):
@@ -224,7 +226,10 @@ def test_encoder_quantization_and_velocity(model):
         act.sample(q_true, t)
         assert np.all(np.abs(act.q - q_true) <= 0.5 * step + 1e-12)
     assert np.allclose(act.qdot, qdot, atol=0.05)
-    assert np.allclose(quantize(np.array([0.4 * step, 0.6 * step]), 2**12), [0.0, step])
+    counts = np.array([0.4, 0.6, 2.5, -2.5, -3.5, 7.0])[: model.n]  # halves round to even
+    act.reset(counts * step, 1.0)
+    assert np.array_equal(act.q, np.round(counts) * step)
+    assert act.t == 1.0 and not act.qdot.any()
 
 
 def test_stiff_joint_friction_brings_a_spinning_arm_to_rest(config):
@@ -322,7 +327,9 @@ def test_wave_has_zero_net_impulse_and_moves_odin_about_a_decimetre(model):
     F = np.array([dist.wrench(x)[0] for x in t])
     impulse = np.sum(0.5 * (F[1:] + F[:-1]) * np.diff(t))
     assert abs(impulse) < 1e-6 * dist.wave_force_n * wave.period_s
-    assert np.allclose(wave_wrench(1.0, 2.0, 4.0, np.array([0, 1.0, 0]))[[0, 2]], 0.0)
+    side = Disturbance(WaveSpec(period_s=4.0, direction=(0, 1, 0), force_n=2.0), None, 0.0, None)
+    assert np.array_equal(side.wrench(0.0), [0, 2.0, 0, 0, 0, 0])  # along d only, no moment
+    assert np.allclose(side.wrench(1.0), 0.0, atol=1e-15)  # a quarter period: cos = 0
 
     backend, eta, hold = at_rest(model, SimOptions(wave=wave))
     with backend:

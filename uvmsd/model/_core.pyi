@@ -704,3 +704,72 @@ class Step:
 
     @started.setter
     def started(self, arg: bool, /) -> None: ...
+
+class ThrusterLags:
+    """The thrusters' first-order lags and wrench."""
+
+    def __init__(self, B: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu', writable=False)], gain: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu', writable=False)]) -> None:
+        """B (6 x m, per N of thrust) and the per-step lag gains (m)."""
+
+    @property
+    def thrust(self) -> NDArray[numpy.float64]:
+        """Actual thrusts (N), a view."""
+
+    @property
+    def command(self) -> NDArray[numpy.float64]:
+        """Commanded thrusts (N), a view."""
+
+    @property
+    def wrench(self) -> NDArray[numpy.float64]:
+        """B T (N, N m, body axes), a view."""
+
+    @property
+    def idle(self) -> bool:
+        """Nothing to do until the next command."""
+
+    @idle.setter
+    def idle(self, arg: bool, /) -> None: ...
+
+    def step(self) -> None:
+        """Advance the lags by one plant step (the wrench is updated)."""
+
+class Disturbance:
+    """The wave and random wrench (NED)."""
+
+    def __init__(self, wave_force: float, wave_period: float, direction: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu', writable=False)], omega: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu', writable=False)], phase: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu', writable=False)], amplitude: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu', writable=False)]) -> None:
+        """
+        F_0 (N), T (s; 0: no wave), d (NED unit); the random part's w, phi, a (6 x K each).
+        """
+
+    @property
+    def active(self) -> bool: ...
+
+    def wrench(self, t: float) -> Annotated[NDArray[numpy.float64], dict(shape=(6), order='C')]:
+        """[F; M] at time t (s): N, N m, NED axes at the body origin."""
+
+class Encoders:
+    """The joint encoders: quantized q, filtered qdot."""
+
+    def __init__(self, n: int, counts_per_rev: int, omega_c: float) -> None: ...
+
+    @property
+    def q(self) -> NDArray[numpy.float64]: ...
+
+    @property
+    def qdot(self) -> NDArray[numpy.float64]: ...
+
+    @property
+    def t(self) -> float: ...
+
+    def reset(self, q: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu', writable=False)], t: float) -> None:
+        """
+        Start at q (rad) and time t (s) with zero velocity (missized q: ignored).
+        """
+
+    def sample(self, q: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu', writable=False)], t: float) -> None:
+        """One sample of the true q (rad) at time t (s) (missized q: ignored)."""
+
+def advance(plant: Plant, thrusters: ThrusterLags | None, disturbance: Disturbance, t: float, t_end: float, t_sample: float, tau_m: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu', writable=False)]) -> float:
+    """
+    Step the plant from t while t + dt/2 <= t_end, stopping after the step that reaches t_sample; the time reached (t when tau_m is missized).
+    """
