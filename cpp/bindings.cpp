@@ -114,7 +114,10 @@ NB_MODULE(_core, m) {
     "non-finite input or results.");
   m.def("dynamics", [](const uvms::Model &model, uvms::Data &d, const In &q, const In &mu) {
     return uvms::dynamics(model, d, vec(q), vec(mu)); }, "model"_a, "data"_a, "q"_a, "mu"_a,
-    "Only M, h, g and the CB Jacobians (Eq. 25).");
+    "Only M, h and g (Eq. 25): no tool terms, Eq. 53 or CB Jacobians.");
+  m.def("hydro_jacobians", &uvms::hydro_jacobians, "model"_a, "data"_a,
+    "The CB frames' LOCAL Jacobians at the last evaluation into data.J_hydro (NaN after a failed "
+    "one).");
   m.def("factorize", [](const uvms::Model &model, uvms::Data &d, const In &K) {
     return uvms::factorize(model, d, vec(K)); }, "model"_a, "data"_a, "K"_a,
     "Factor M + diag(0, K) of the last evaluation (K: n entries, or none).");

@@ -83,7 +83,7 @@ void TwoTimeScale::vehicle_drag(const Data &data, const Vector6 &nu, Vector6 &w)
   for (std::size_t b = 0; b < model.bodies.size(); ++b) {
     const HydroBody &body = model.bodies[b];
     if (body.joint != 1) continue;
-    const auto X = data.J_hydro.block<6, 6>(6 * b, 0);  // constant: the CB in the body frame
+    const Matrix6 &X = body.twist;  // body-frame twist -> CB twist
     const Vector6 v = X * (model.has_current ? Vector6(nu - data.mu_c.head<6>()) : nu);
     const Vector6 d = body.linear_damping + body.quadratic_damping.cwiseProduct(v.cwiseAbs());
     w = X.transpose() * d.cwiseProduct(v);

@@ -35,6 +35,7 @@ struct HydroBody {
   Matrix6 added_mass; // M_A at the CB, body axes (symmetric PSD)
   Vector6 linear_damping;
   Vector6 quadratic_damping;
+  Matrix6 twist;      // the joint frame's twist -> the CB frame's (set by Model)
 };
 
 // The immutable model: a chain, the vehicle's free-flyer then n revolute-z joints.
@@ -72,7 +73,7 @@ struct Data {
   Matrix3 R_B;         // NED <- body
   RowMatrix M11_inv;   // 6 x (n+1): M11^-1 [M12 | h1]
   RowMatrix star;      // n x (n+1): [M* | h*] (Eq. 53, passive vehicle)
-  RowMatrix J_hydro;   // 6N x nv: LOCAL Jacobians of the N CB frames
+  RowMatrix J_hydro;   // 6N x nv: LOCAL Jacobians of the N CB frames (hydro_jacobians only)
   RowMatrix W_hydro;   // N x 6: the hydrodynamic reaction wrench of each body at mu_dot = 0
   Vector mu_c;         // nv: the water's generalized velocity [R_B^T v_c; 0; 0]
   Vector q;            // nq: the configuration of the last evaluation
@@ -86,8 +87,10 @@ struct Data {
 
 // Eqs. 25, 36-47 (M, h, g), the tool kinematics (Eq. 8) and Eq. 53 into `data`.
 bool evaluate(const Model &model, Data &data, const VectorRef &q, const VectorRef &mu);
-// Only M, h, g and the CB Jacobians (what a simulator needs).
+// Only M, h and g (what a simulator needs): no tool terms, no Eq. 53.
 bool dynamics(const Model &model, Data &data, const VectorRef &q, const VectorRef &mu);
+// The CB frames' LOCAL Jacobians at the last evaluation into J_hydro (not needed per tick).
+void hydro_jacobians(const Model &model, Data &data);
 // Factor M + diag(0, K) of the last evaluation (K of size n, or size 0 for none).
 bool factorize(const Model &model, Data &data, const VectorRef &K);
 // out = (M + diag(0, K))^-1 rhs with the last factorization.

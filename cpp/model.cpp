@@ -32,17 +32,20 @@ struct Rigid {
   pin::Model rigid;
   pin::Model buoyancy;
   std::vector<pin::SE3> cb;  // the CB placement of each hydrodynamic body
-  std::vector<int> columns;  // the number of leading columns of its Jacobian that can be non-zero
   std::vector<Matrix6> added;  // per joint: sum of X_k^T M_A,k X_k of its bodies (joint frame)
   pin::SE3 tool;
 };
 
 struct RigidData {
   explicit RigidData(const Rigid &r)
-      : rigid(r.rigid), buoyancy(r.buoyancy), composite(r.added.size(), Matrix6::Zero()) {}
+      : rigid(r.rigid),
+        buoyancy(r.buoyancy),
+        composite(r.added.size(), Matrix6::Zero()),
+        forces(r.added.size(), pin::Force::Zero()) {}
   pin::Data rigid;
   pin::Data buoyancy;
   std::vector<Matrix6> composite;  // per joint: the composite added mass of its subtree
+  std::vector<pin::Force> forces;  // per joint: the hydrodynamic wrenches of its subtree
 };
 
 namespace {
@@ -134,7 +137,7 @@ void added_mass_matrix(const Model &model, Data &d) {
   }
 }
 
-// M, h, g and the CB Jacobians (Eq. 25); leaves the rigid data's kinematics (oMi, v, a).
+// M, h and g (Eq. 25); leaves the rigid data's kinematics (oMi, v, a, J).
 void assemble(const Model &model, Data &d, const VectorRef &q, const VectorRef &mu) {
   const pin::Model &rigid = model.rigid->rigid;
   pin::Data &pd = d.rigid->rigid;
@@ -158,12 +161,13 @@ void assemble(const Model &model, Data &d, const VectorRef &q, const VectorRef &
   d.mu_c.setZero();
   if (model.has_current) d.mu_c.head<3>() = oMb.rotation().transpose() * model.current;
 
+  // each body's wrench, moved to its joint's frame, then h += J_k^T w_k for all bodies at once
+  // by the backward pass of Newton-Euler: F_parent += liMi F_i, h_i = S_i^T F_i
+  auto &F = d.rigid->forces;
+  for (auto &f : F) f.setZero();
   for (std::size_t k = 0; k < model.bodies.size(); ++k) {
     const HydroBody &b = model.bodies[k];
     const pin::SE3 &X = model.rigid->cb[k];
-    d.work6.setZero();
-    pin::getFrameJacobian(rigid, pd, b.joint, X, pin::LOCAL, d.work6);
-    d.J_hydro.middleRows<6>(6 * k) = d.work6;
     // the CB frame's twist and its bias acceleration J_dot mu
     const Vector6 v = X.actInv(pd.v[b.joint]).toVector();
     const Vector6 a = X.actInv(pd.a[b.joint]).toVector();
@@ -179,15 +183,38 @@ void assemble(const Model &model, Data &d, const VectorRef &q, const VectorRef &
                       (b.linear_damping + b.quadratic_damping.cwiseProduct(v_r.cwiseAbs()))
                           .cwiseProduct(v_r);
     d.W_hydro.row(k) = w.transpose();
-    // only the columns of the joints that support body k are non-zero (a chain: the first nc)
-    const int nc = model.rigid->columns[k];
-    h.head(nc).noalias() += d.J_hydro.middleRows<6>(6 * k).leftCols(nc).transpose() * w;
+    F[b.joint] += X.act(pin::Force(w));
   }
+  for (int i = rigid.njoints - 1; i >= 2; --i) {  // revolute-z: S = e_6
+    h[rigid.idx_vs[i]] += F[i].angular()[2];
+    F[i - 1] += pd.liMi[i].act(F[i]);
+  }
+  h.head<6>() += F[1].toVector();  // the free-flyer: S = I (body axes)
   added_mass_matrix(model, d);
   // mirror the upper triangle last: exactly symmetric
   M.triangularView<Eigen::StrictlyLower>() = M.transpose();
   d.factored = false;
 }
+
+// The LOCAL Jacobians of the CB frames at the last evaluation (only the named terms read them).
+}  // namespace
+
+void hydro_jacobians(const Model &model, Data &d) {
+  if (!d.ok) {  // the last evaluation failed: its kinematics are not of its state
+    d.J_hydro.setConstant(kNaN);
+    return;
+  }
+  const pin::Model &rigid = model.rigid->rigid;
+  pin::Data &pd = d.rigid->rigid;
+  for (std::size_t k = 0; k < model.bodies.size(); ++k) {
+    d.work6.setZero();
+    pin::getFrameJacobian(rigid, pd, model.bodies[k].joint, model.rigid->cb[k], pin::LOCAL,
+                          d.work6);
+    d.J_hydro.middleRows<6>(6 * k) = d.work6;
+  }
+}
+
+namespace {
 
 // Tool point, orientation, J_e (LOCAL_WORLD_ALIGNED) and J_e_dot mu (classical acceleration).
 void tool(const Model &model, Data &d) {
@@ -235,19 +262,18 @@ Model::Model(double gravity, const std::vector<Matrix4> &placements,
       nv(int(placements.size()) + 5),
       nq(int(placements.size()) + 6),
       rigid(new Rigid{tree(gravity, placements, rigid_inertias),
-                      tree(gravity, placements, buoyancy_inertias), {}, {}, {}, se3(tool_placement_)}),
+                      tree(gravity, placements, buoyancy_inertias), {}, {}, se3(tool_placement_)}),
       tool_joint(tool_joint_),
       tool_placement(tool_placement_),
       bodies(std::move(bodies_)),
       current(current_),
       has_current(!current_.isZero(0.0)) {
   rigid->added.assign(rigid->rigid.njoints, Matrix6::Zero());
-  for (const HydroBody &b : bodies) {
+  for (HydroBody &b : bodies) {
     const pin::SE3 X = se3(b.placement);
     rigid->cb.push_back(X);
-    rigid->columns.push_back(rigid->rigid.idx_vs[b.joint] + rigid->rigid.nvs[b.joint]);
-    const Matrix6 T = X.toActionMatrixInverse();  // joint-frame twist -> CB-frame twist
-    rigid->added[b.joint] += T.transpose() * b.added_mass * T;
+    b.twist = X.toActionMatrixInverse();  // joint-frame twist -> CB-frame twist
+    rigid->added[b.joint] += b.twist.transpose() * b.added_mass * b.twist;
   }
 }
 

@@ -181,3 +181,28 @@ def test_compiled_verlet_with_friction_converges_to_rk4():
     e1 = np.abs(_run(model, 1e-3, "verlet", f) - reference).max()
     e2 = np.abs(_run(model, 5e-4, "verlet", f) - reference).max()
     assert e2 < 0.6 * e1 and e2 < 1e-3, (e1, e2)
+
+
+def test_hydro_jacobians_are_those_of_the_last_evaluation():
+    """``data.J_hydro`` (computed on demand, not per tick) is each CB frame's LOCAL Jacobian at
+    the state of the last evaluation, whichever entry point made it, and NaN after a failed one."""
+    import pinocchio as pin
+
+    model = build_model(random_plant(29, 6, current=True))
+    data = ModelData(model)
+    rng = np.random.default_rng(4)
+    for call in (evaluate, dynamics, lambda m, d, qp, mu: forward_dynamics(m, d, qp, mu, mu)):
+        eta, q, mu = next(states(model, rng, 1))
+        qpin = configuration(eta, q)
+        call(model, data, qpin, mu)
+        want = model.rigid.createData()
+        pin.computeJointJacobians(model.rigid, want, qpin)
+        for k, frame in enumerate(model.hydro_frames):
+            if frame < 0:  # the vehicle's CB: the free-flyer's twist moved to the CB
+                cb = pin.SE3(np.eye(3), np.asarray(model.plant.vehicle.center_of_buoyancy, float))
+                J = np.c_[cb.inverse().action, np.zeros((6, model.n))]
+            else:
+                J = pin.getFrameJacobian(model.rigid, want, frame, pin.LOCAL)
+            close(data.J_hydro[6 * k : 6 * k + 6], J, rtol=1e-12)
+    evaluate(model, data, np.full(model.nq, np.nan), mu)
+    assert np.isnan(data.J_hydro).all()

@@ -91,7 +91,12 @@ def evaluate(model: Model, data: Data, q: Annotated[NDArray[numpy.float64], dict
     """
 
 def dynamics(model: Model, data: Data, q: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu', writable=False)], mu: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu', writable=False)]) -> bool:
-    """Only M, h, g and the CB Jacobians (Eq. 25)."""
+    """Only M, h and g (Eq. 25): no tool terms, Eq. 53 or CB Jacobians."""
+
+def hydro_jacobians(model: Model, data: Data) -> None:
+    """
+    The CB frames' LOCAL Jacobians at the last evaluation into data.J_hydro (NaN after a failed one).
+    """
 
 def factorize(model: Model, data: Data, K: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu', writable=False)]) -> bool:
     """Factor M + diag(0, K) of the last evaluation (K: n entries, or none)."""

@@ -57,7 +57,7 @@ class ModelData:
     ``Jdot_mu_e`` (``J_e_dot mu``, the tool's classical acceleration at ``mu_dot = 0``, Eq. 60),
     ``p_e`` (NED, m) and ``R_e`` (NED <- tool), the vehicle pose ``p_B``, ``R_B`` (NED <- body),
     and the partially linearized arm ``M_star``, ``h_star`` (Eq. 53, passive vehicle) with
-    ``M11_inv_M12``, ``M11_inv_h1``. ``J_hydro`` is the stack of the CB-frame Jacobians,
+    ``M11_inv_M12``, ``M11_inv_h1``. ``J_hydro`` is the stack of the CB-frame Jacobians (on demand),
     ``mu_c`` the water's generalized velocity ``[R_B^T v_c; 0; 0]``; ``Jdot_hydro`` their time
     variation, filled only on demand by :func:`hydro_jacobian_time_variation`. ``ok`` is False
     after an evaluation of non-finite input (every result NaN then).
@@ -80,16 +80,25 @@ class ModelData:
         self.M11_inv_M12, self.M11_inv_h1 = self._M11_inv[:, :n], self._M11_inv[:, n]
         self._star = core.star  # [M* | h*]
         self.M_star, self.h_star = self._star[:, :n], self._star[:, n]
-        self.J_hydro = core.J_hydro
-        self.Jdot_hydro = np.zeros_like(self.J_hydro)
+        self.Jdot_hydro = np.zeros_like(core.J_hydro)
         self.mu_c = core.mu_c
         self._pin = model.rigid.createData()
-        self._pin_fresh = False
+        self._pin_fresh = self._hydro_fresh = False
 
     @property
     def ok(self) -> bool:
         """True when the last evaluation had finite inputs and results."""
         return self.core.ok
+
+    @property
+    def J_hydro(self) -> np.ndarray:
+        """The CB frames' LOCAL Jacobians stacked ((6 N) x nv, a view) at the last evaluation
+        (NaN after a failed one), for the named terms; computed on first access after an
+        evaluation (the hot path needs none of them)."""
+        if not self._hydro_fresh:
+            _core.hydro_jacobians(self._model.core, self.core)
+            self._hydro_fresh = True
+        return self.core.J_hydro
 
     @property
     def pin(self) -> pin.Data:
@@ -109,15 +118,15 @@ def evaluate(model: UvmsModel, data: ModelData, qpin: np.ndarray, mu: np.ndarray
     :func:`configuration`), ``mu = [nu; qdot]`` (body-fixed, rad/s). Eqs. 25, 36, 46-47, 53.
     """
     _core.evaluate(model.core, data.core, qpin, mu)
-    data._pin_fresh = False
+    data._pin_fresh = data._hydro_fresh = False
     return data
 
 
 def dynamics(model: UvmsModel, data: ModelData, qpin: np.ndarray, mu: np.ndarray) -> ModelData:
-    """Only ``M``, ``h`` and ``g`` of Eq. 25 and the CB-frame Jacobians ``data.J_hydro`` (what a
-    simulator needs); see :func:`evaluate`. Real-time."""
+    """Only ``M``, ``h`` and ``g`` of Eq. 25 and the per-body wrenches (what a simulator needs;
+    not the tool terms, Eq. 53 or ``data.J_hydro``); see :func:`evaluate`. Real-time."""
     _core.dynamics(model.core, data.core, qpin, mu)
-    data._pin_fresh = False
+    data._pin_fresh = data._hydro_fresh = False
     return data
 
 
@@ -177,5 +186,5 @@ def forward_dynamics(
     if out is None:
         out = np.empty(model.nv)
     _core.forward_dynamics(model.core, data.core, qpin, mu, tau, _NO_K if K is None else K, out)
-    data._pin_fresh = False
+    data._pin_fresh = data._hydro_fresh = False
     return out
