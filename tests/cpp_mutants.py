@@ -26,7 +26,7 @@ TESTS = ["tests/test_compiled_control.py", "tests/test_compiled_core.py", "tests
          "tests/test_control_estimator.py", "tests/test_control_faults.py",
          "tests/test_control_counters.py", "tests/test_model.py", "tests/test_oracles.py",
          "tests/test_fixed_base.py", "tests/test_saturation.py", "tests/test_closedloop.py",
-         "tests/test_sim.py"]
+         "tests/test_sim.py", "tests/test_sim_core.py"]
 
 MUTANTS = [  # (id, file under cpp/, the code, the mutant, what it breaks)
  ("L1", "laws.cpp", "  return r - kPi;\n}", "  return r + kPi;\n}", "wrap_angle off by 2 pi"),
@@ -69,6 +69,14 @@ MUTANTS = [  # (id, file under cpp/, the code, the mutant, what it breaks)
  ("M6", "model.cpp", "  d.star.noalias() -= d.Mh.block(0, 6, 6, n).transpose().lazyProduct(d.M11_inv);", "  d.star.noalias() += d.Mh.block(0, 6, 6, n).transpose().lazyProduct(d.M11_inv);", "Eq. 53 Schur complement sign"),
  ("M7", "model.cpp", "(a.linear() + v.angular().cross(v.linear()))", "(a.linear())", "tool J_dot mu: spatial not classical acceleration"),
  ("M8", "model.cpp", "      C[i].noalias() += X.transpose() * C[i + 1] * X;\n", "", "added-mass composite recursion cut"),
+ ("M9", "model.cpp", "    h[rigid.idx_vs[i]] += F[i].angular()[2];", "    h[rigid.idx_vs[i]] -= F[i].angular()[2];", "hydrodynamic joint torques sign"),
+ ("M10", "model.cpp", "    F[i - 1] += pd.liMi[i].act(F[i]);", "    F[i - 1] += F[i];", "a body's hydrodynamic wrench not moved into its parent's frame"),
+ ("S1", "sim.cpp", "gain.array() * (command - thrust).array();", "gain.array() * (thrust - command).array();", "thruster lag sign"),
+ ("S2", "sim.cpp", "disturbance.wrench(t + 0.5 * dt, w);", "disturbance.wrench(t, w);", "disturbance at the step's start, not its midpoint"),
+ ("S3", "sim.cpp", "toRotationMatrix().transpose();", "toRotationMatrix();", "disturbance rotated by R, not R^T, into body axes"),
+ ("S4", "sim.cpp", "    if (t + 1e-9 >= t_sample) break;\n", "", "no stop where a vehicle message is due"),
+ ("S5", "sim.cpp", "amplitude(i, k) * std::sin(", "amplitude(i, k) * std::cos(", "random wrench: cos for sin"),
+ ("S6", "sim.cpp", "const double alpha = 1.0 - std::exp(-omega_c * dt);", "const double alpha = std::exp(-omega_c * dt);", "encoder velocity filter gain"),
  ("E1", "estimator.cpp", "  eta += (J_v(eta) * nu) * dt;", "  eta += nu * dt;", "estimator prediction without J_v (Eq. 1)"),
  ("E2", "estimator.cpp", "      const Vector3 rates_now = rates + nu_dot.tail<3>() * a;", "      const Vector3 rates_now = rates - nu_dot.tail<3>() * a;", "estimator: rate prediction sign"),
  ("E3", "estimator.cpp", "position + rotation_rpy(eta[3], eta[4], eta[5]) * (0.5 * (velocity + velocity_now) * a);", "position + (0.5 * (velocity + velocity_now) * a);", "estimator: body velocity not rotated to NED"),

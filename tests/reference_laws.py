@@ -202,7 +202,7 @@ def vehicle_drag(model: UvmsModel, data: ModelData, nu: np.ndarray) -> np.ndarra
     for k, frame in enumerate(model.hydro_frames):
         if frame < 0:
             X = motion_transform(np.eye(3), model.plant.vehicle.center_of_buoyancy)
-            v = X @ (nu - data.mu_c[:6] if model.has_current else nu)
+            v = X @ (nu - data.mu_c[:6])  # mu_c: zero without a current
             d_lin = np.reshape(model.hydro_linear_damping, (-1, 6))[k]
             d_quad = np.reshape(model.hydro_quadratic_damping, (-1, 6))[k]
             d = d_lin + d_quad * np.abs(v)

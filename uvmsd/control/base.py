@@ -110,11 +110,10 @@ class Controller:
         """Slow tick (real-time): compute and hold ``tau_v`` (Eq. 48) and the slow terms.
 
         On a non-finite result the held terms are zeroed and the fault counted."""
-        try:
-            with np.errstate(all="ignore"):
-                if not self.settings.passive:
-                    self.tau_v = self._vehicle_wrench(estimate, data)
-                self._slow(estimate, data)
+        try:  # no numpy warning to silence: Eq. 48 and the inverse are compiled
+            if not self.settings.passive:
+                self.tau_v = self._vehicle_wrench(estimate, data)
+            self._slow(estimate, data)
             if self.tau_v is not None and not finite(self.tau_v):
                 self._hold_safe("non-finite slow terms")
         except Exception as e:  # real-time path: a status, never a raise

@@ -47,8 +47,6 @@ class UvmsModel:
     hydro_added_mass: np.ndarray  # (N, 6, 6) at each CB, body axes
     hydro_linear_damping: np.ndarray  # (6N,) stacked per body
     hydro_quadratic_damping: np.ndarray  # (6N,)
-    current: np.ndarray  # (3,) inertial NED, m/s
-    has_current: bool
     q_min: np.ndarray
     q_max: np.ndarray
     qdot_max: np.ndarray
@@ -146,7 +144,6 @@ def build_model(plant: Any) -> UvmsModel:
         lin.append(body.linear_damping)
         quad.append(body.quadratic_damping)
     N = len(hydro_frames)
-    current = np.array(plant.environment.current, float).reshape(3)
     added_arr = np.array(added).reshape(N, 6, 6)
     lin_arr, quad_arr = np.array(lin).reshape(N, 6), np.array(quad).reshape(N, 6)
     tool_frame = rigid.getFrameId("tool")
@@ -166,8 +163,6 @@ def build_model(plant: Any) -> UvmsModel:
         hydro_added_mass=added_arr,
         hydro_linear_damping=lin_arr.reshape(6 * N),
         hydro_quadratic_damping=quad_arr.reshape(6 * N),
-        current=current,
-        has_current=bool(np.any(current != 0.0)),
         q_min=limits("min"),
         q_max=limits("max"),
         qdot_max=limits("max_velocity"),
