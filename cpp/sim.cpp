@@ -8,12 +8,28 @@
 
 namespace uvms {
 
-ThrusterLags::ThrusterLags(const RowMatrix &B_, const Vector &gain_)
+ThrusterLags::ThrusterLags(const RowMatrix &B_, const RowMatrix &B_pinv_,
+                           const Vector &max_thrust_, const Vector &gain_)
     : B(B_),
+      B_pinv(B_pinv_),
+      max_thrust(max_thrust_),
       gain(gain_),
       thrust(Vector::Zero(B_.cols())),
       command(Vector::Zero(B_.cols())),
       wrench(Vector6::Zero()) {}
+
+bool ThrusterLags::allocate(const VectorRef &tau_v) {
+  idle = false;
+  if (tau_v.size() != 6 || !tau_v.allFinite() || command.size() == 0) {
+    command.setZero();
+    return false;
+  }
+  command.noalias() = B_pinv * tau_v;
+  const double ratio = (command.cwiseAbs().array() / max_thrust.array()).maxCoeff();
+  if (!(ratio > 1.0)) return false;
+  command /= ratio;
+  return true;
+}
 
 const Vector6 &ThrusterLags::step() {
   if (idle) return wrench;

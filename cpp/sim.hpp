@@ -7,17 +7,21 @@
 
 namespace uvms {
 
-// The thrusters' exact first-order lags (sim/thrusters.py): per plant step
-// T += g (T_cmd - T), g = 1 - exp(-dt / tau_i), and the body wrench B T (Fossen's thrust
-// configuration matrix, 6 x m). Idle once the command is zero and every |T_i| < 1e-9: then
-// T = 0, the wrench is zero and a step does nothing.
+// The thrusters (sim/thrusters.py): allocation of a body wrench by the damped pseudo-inverse of
+// B (Fossen's thrust configuration matrix, 6 x m), T_cmd = B# tau_v scaled uniformly into
+// |T_i| <= T_max,i (the wrench's direction kept); then per plant step the exact first-order
+// lags T += g (T_cmd - T), g = 1 - exp(-dt / tau_i), and the body wrench B T. Idle once the
+// command is zero and every |T_i| < 1e-9: then T = 0, the wrench is zero and a step does nothing.
 struct ThrusterLags {
-  ThrusterLags(const RowMatrix &B, const Vector &gain);
+  ThrusterLags(const RowMatrix &B, const RowMatrix &B_pinv, const Vector &max_thrust,
+               const Vector &gain);
+  bool allocate(const VectorRef &tau_v);  // true when saturated; non-finite: zero thrust
   const Vector6 &step();
 
   Eigen::Matrix<double, 6, Eigen::Dynamic> B;
-  Vector gain, thrust, command;  // N: the actual and the (saturated) commanded thrusts
-  Vector6 wrench;                // N, N m: body axes at the body origin
+  Eigen::Matrix<double, Eigen::Dynamic, 6> B_pinv;
+  Vector max_thrust, gain, thrust, command;  // N: the limits, the actual and commanded thrusts
+  Vector6 wrench;                            // N, N m: body axes at the body origin
   bool idle = true;
 };
 

@@ -24,11 +24,23 @@ Eigen::Map<const uvms::Vector> vec(const In &a) { return {a.data(), Eigen::Index
 
 void bind_sim(nb::module_ &m) {
   nb::class_<uvms::ThrusterLags>(m, "ThrusterLags", "The thrusters' first-order lags and wrench.")
-      .def("__init__", [](uvms::ThrusterLags *t, const In &B, const In &gain) {
+      .def("__init__", [](uvms::ThrusterLags *t, const In &B, const In &B_pinv,
+                          const In &max_thrust, const In &gain) {
         const auto Bm = matrix(B, 6, "B: 6 x m");
-        if (gain.size() != std::size_t(Bm.cols())) throw nb::value_error("gain: m entries");
-        new (t) uvms::ThrusterLags(Bm, vec(gain));
-      }, "B"_a, "gain"_a, "B (6 x m, per N of thrust) and the per-step lag gains (m).")
+        const std::size_t m = Bm.cols();
+        if (B_pinv.ndim() != 2 || B_pinv.shape(0) != m || B_pinv.shape(1) != 6)
+          throw nb::value_error("B_pinv: m x 6");
+        if (gain.size() != m || max_thrust.size() != m)
+          throw nb::value_error("max_thrust, gain: m entries each");
+        const uvms::RowMatrix P = Eigen::Map<const uvms::RowMatrix>(B_pinv.data(), m, 6);
+        new (t) uvms::ThrusterLags(Bm, P, vec(max_thrust), vec(gain));
+      }, "B"_a, "B_pinv"_a, "max_thrust"_a, "gain"_a,
+      "B (6 x m, per N of thrust), its allocation matrix (m x 6), the thrust limits (N) and the "
+      "per-step lag gains (m each).")
+      .def("allocate", [](uvms::ThrusterLags &t, const In &tau_v) {
+        return t.allocate(vec(tau_v)); }, "tau_v"_a,
+        "Command the thrusts that give the body wrench tau_v (6), scaled into the limits; True "
+        "when scaled; non-finite or missized: zero thrust.")
       .def_prop_ro("thrust", [](uvms::ThrusterLags &t) {
         return view(t.thrust.data(), t.thrust.size(), nb::find(&t)); }, "Actual thrusts (N), a view.")
       .def_prop_ro("command", [](uvms::ThrusterLags &t) {

@@ -6,9 +6,9 @@ configuration matrix), so ``tau_v = B T`` with ``B`` (6 x m). A wrench is alloca
 damped pseudo-inverse ``T = B^T (B B^T + lambda^2 I)^-1 tau_v``, saturated at ``max_thrust``
 (uniformly scaled, so the direction of the wrench is kept), and each thruster follows its
 command with the lag ``tau_i T_i_dot + T_i = T_i,cmd``, discretized exactly at the plant step.
-The lags run in the compiled core (``cpp/sim.cpp``, ``_core.ThrusterLags``), which the backend
-steps with the plant (``_core.advance``); ``thrust``, ``command_thrust`` and ``wrench`` are
-views of it.
+The allocation and the lags run in the compiled core (``cpp/sim.cpp``, ``_core.ThrusterLags``),
+whose lags the backend steps with the plant (``_core.advance``); ``thrust``, ``command_thrust``
+and ``wrench`` are views of it.
 """
 
 from __future__ import annotations
@@ -38,14 +38,6 @@ def allocation_matrix(B: np.ndarray, damping: float = 1e-3) -> np.ndarray:
     return B.T @ np.linalg.inv(B @ B.T + damping**2 * np.eye(rows))
 
 
-def saturate_thrust(T: np.ndarray, max_thrust: np.ndarray) -> tuple[np.ndarray, bool]:
-    """Scale ``T`` (N) uniformly into ``|T_i| <= max_thrust_i``; returns (T, saturated)."""
-    ratio = float(np.max(np.abs(T) / max_thrust)) if T.size else 0.0
-    if ratio <= 1.0:
-        return T, False
-    return T / ratio, True
-
-
 def lag_gain(dt: float, time_constant: np.ndarray) -> np.ndarray:
     """Per-step gain ``1 - exp(-dt / tau)`` of the exact first-order lag (1 when ``tau = 0``)."""
     tc = np.asarray(time_constant, float)
@@ -64,7 +56,8 @@ class Thrusters:
         self.B_pinv = allocation_matrix(self.B, damping)
         self.max_thrust = np.array([float(th.max_thrust) for th in thrusters])
         self.time_constant = np.array([float(th.time_constant) for th in thrusters])
-        self.core = _core.ThrusterLags(self.B, lag_gain(dt, self.time_constant))
+        self.core = _core.ThrusterLags(self.B, self.B_pinv, self.max_thrust,
+                                       lag_gain(dt, self.time_constant))
         self.thrust = self.core.thrust  # actual thrusts (N)
         self.command_thrust = self.core.command  # saturated commands (N)
         self.wrench = self.core.wrench
@@ -76,14 +69,9 @@ class Thrusters:
         return self.thrust.size
 
     def command(self, tau_v: np.ndarray) -> np.ndarray:
-        """Allocate a body wrench (real-time); returns the saturated thrust commands (N)."""
-        tau_v = np.asarray(tau_v, float)
-        if self.count == 0 or not np.all(np.isfinite(tau_v)):
-            self.command_thrust[:] = 0.0
-        else:
-            T, self.saturated = saturate_thrust(self.B_pinv @ tau_v, self.max_thrust)
-            self.command_thrust[:] = T
-        self.core.idle = False
+        """Allocate a body wrench (real-time; non-finite: zero thrust); returns the saturated
+        thrust commands (N)."""
+        self.saturated = self.core.allocate(np.asarray(tau_v, float))
         return self.command_thrust
 
     def safe(self) -> None:

@@ -77,6 +77,7 @@ MUTANTS = [  # (id, file under cpp/, the code, the mutant, what it breaks)
  ("S4", "sim.cpp", "    if (t + 1e-9 >= t_sample) break;\n", "", "no stop where a vehicle message is due"),
  ("S5", "sim.cpp", "amplitude(i, k) * std::sin(", "amplitude(i, k) * std::cos(", "random wrench: cos for sin"),
  ("S6", "sim.cpp", "const double alpha = 1.0 - std::exp(-omega_c * dt);", "const double alpha = std::exp(-omega_c * dt);", "encoder velocity filter gain"),
+ ("S7", "sim.cpp", "  command /= ratio;\n", "", "thrust allocation not scaled into the limits"),
  ("E1", "estimator.cpp", "  eta += (J_v(eta) * nu) * dt;", "  eta += nu * dt;", "estimator prediction without J_v (Eq. 1)"),
  ("E2", "estimator.cpp", "      const Vector3 rates_now = rates + nu_dot.tail<3>() * a;", "      const Vector3 rates_now = rates - nu_dot.tail<3>() * a;", "estimator: rate prediction sign"),
  ("E3", "estimator.cpp", "position + rotation_rpy(eta[3], eta[4], eta[5]) * (0.5 * (velocity + velocity_now) * a);", "position + (0.5 * (velocity + velocity_now) * a);", "estimator: body velocity not rotated to NED"),

@@ -80,6 +80,17 @@ def test_the_thruster_lag_steps_as_its_formula_and_rests_exactly(model):
     assert not thr.thrust.any() and not thr.wrench.any()
 
 
+def test_the_allocation_refuses_a_non_finite_wrench(model):
+    thr = Thrusters(model.plant.vehicle.thrusters, 1e-3)
+    thr.command(np.array([2000.0, 0, 0, 0, 0, 0]))
+    assert thr.saturated and thr.command_thrust.any()
+    for bad in (np.array([np.nan, 0, 0, 0, 0, 0]), np.zeros(5)):
+        assert not thr.command(bad).any() and not thr.saturated
+    B_pinv = thr.B.T @ np.linalg.inv(thr.B @ thr.B.T + 1e-6 * np.eye(6))  # damping 1e-3
+    tau = np.array([10.0, -5.0, 8.0, 1.0, -1.0, 2.0])
+    np.testing.assert_allclose(thr.command(tau), B_pinv @ tau, rtol=1e-12, atol=1e-12)
+
+
 def numpy_encoders(q_true, t, state, counts, omega_c):
     """The encoder reading and the filtered velocity, as sim/actuators.py wrote them in numpy."""
     res = 2 * math.pi / counts

@@ -713,8 +713,15 @@ class Step:
 class ThrusterLags:
     """The thrusters' first-order lags and wrench."""
 
-    def __init__(self, B: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu', writable=False)], gain: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu', writable=False)]) -> None:
-        """B (6 x m, per N of thrust) and the per-step lag gains (m)."""
+    def __init__(self, B: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu', writable=False)], B_pinv: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu', writable=False)], max_thrust: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu', writable=False)], gain: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu', writable=False)]) -> None:
+        """
+        B (6 x m, per N of thrust), its allocation matrix (m x 6), the thrust limits (N) and the per-step lag gains (m each).
+        """
+
+    def allocate(self, tau_v: Annotated[NDArray[numpy.float64], dict(order='C', device='cpu', writable=False)]) -> bool:
+        """
+        Command the thrusts that give the body wrench tau_v (6), scaled into the limits; True when scaled; non-finite or missized: zero thrust.
+        """
 
     @property
     def thrust(self) -> NDArray[numpy.float64]:
