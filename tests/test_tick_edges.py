@@ -1,0 +1,101 @@
+"""Edges of the daemon's tick that `make mutate` showed untested: a non-finite reference met by
+the one-call fast tick (fresh inputs, no slow task due), the joint brake's budget where a
+joint has little or no torque left, a homing retry that finds the arm at its posture.
+Socket-free, lock-step."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tests.test_motion import Rig
+from tests.test_tick_account import _Broken
+from uvmsd.daemon import Flag, Mode
+
+
+def test_a_non_finite_reference_on_a_one_call_tick_sends_the_safe_action_at_once(cfg, model):
+    rig = Rig(cfg, model).run(until=lambda k: k.mode is Mode.HOLD)
+    k = rig.tick
+    rig.run(until=lambda k: rig.i % cfg.loop.slow_every == 1)  # the next tick is a fast one
+    assert k.step.fusable and not k.joints
+    k.path = _Broken(k.path, "p")
+    safe_ticks = k.safe_ticks
+    rig.run(1)
+    assert k.mode is Mode.FAULT and k.fault_reason == "non-finite reference"
+    assert k.safe_ticks == safe_ticks + 1 and k.flags & Flag.SAFE_ACTION
+    assert k.flags & Flag.NON_FINITE and not k.flags & Flag.DEGRADED
+    assert np.isfinite(rig.cmd.tau_m).all()
+
+
+def _brake(cfg, model, h_star, M_star, qdot):
+    from types import SimpleNamespace
+
+    from uvmsd.control.types import StateEstimate
+
+    k = Rig(cfg, model).tick
+    est = StateEstimate(np.zeros(6), np.zeros(6), np.zeros(model.n), np.asarray(qdot, float))
+    return k._brake(1.0, est, SimpleNamespace(h_star=np.asarray(h_star, float),
+                                              M_star=np.asarray(M_star, float)))
+
+
+def test_a_joint_whose_static_torque_exceeds_its_limit_brakes_every_joint_gently(cfg, model):
+    """No torque left on one moving joint (``|h*| > tau_max``): its budget is zero, so every
+    joint brakes at the gentlest ``BRAKE_MIN`` (1 rad/s^2), not what a floor would allow."""
+    from uvmsd.daemon.tick import BRAKE_MIN
+
+    h = np.zeros(model.n)
+    h[2] = 1.5 * model.tau_max[2]
+    M = np.diag(np.linspace(0.05, 0.5, model.n)) + 0.01  # coupled
+    b = _brake(cfg, model, h, M, np.full(model.n, 0.5))
+    np.testing.assert_array_equal(np.abs(b.a), np.full(model.n, BRAKE_MIN))
+
+
+def test_a_joint_with_little_torque_left_scales_the_others_down_with_it(cfg, model):
+    """Decoupled joints, one with torque for only half of ``BRAKE_MIN``: its deceleration is
+    first raised to ``BRAKE_MIN``, which it cannot afford, so all are scaled by the 0.5 it
+    can (then the floor brings it back to ``BRAKE_MIN``); the others from their own share."""
+    from uvmsd.daemon.tick import BRAKE_MAX, BRAKE_MIN
+
+    share = cfg.loop.joint_hold.brake_share
+    M = np.diag(np.full(model.n, 0.1))
+    h = np.zeros(model.n)
+    h[0] = model.tau_max[0] - 0.5 * BRAKE_MIN * 0.1 / share  # budget: 0.5 BRAKE_MIN M_00
+    b = _brake(cfg, model, h, M, np.full(model.n, 0.5))
+    own = np.clip(share * (model.tau_max - np.abs(h)) / 0.1, BRAKE_MIN, BRAKE_MAX)
+    want = np.maximum(0.5 * own, BRAKE_MIN)
+    np.testing.assert_allclose(np.abs(b.a), want, rtol=1e-12)
+    assert np.abs(b.a)[1:].max() < BRAKE_MAX  # the scale-down acted on the others
+
+
+def test_a_homing_retry_that_finds_the_arm_at_the_posture_begins_the_plan_there(cfg, model):
+    """A homing move aborted; by the time the arm is still for the retry it is at the start
+    posture (here: the posture moved to where it stopped): the retry begins the plan from the
+    tool pose there (TRACK), no second joint move."""
+    from tests.test_tick_account import _homing_always_aborted
+
+    rig = _homing_always_aborted(cfg, model)
+    k = rig.tick
+    rig.run(until=lambda k: k.aborted_moves == 1, limit=20000)
+    assert k._then == "retry"
+    rig.run(until=lambda k: float(np.abs(k.step.estimate.qdot).max()) < 0.2, limit=20000)
+    k.postures["home"] = k.joint_path.sample(rig.t, k.jref).q.copy()  # where the hold stops it
+    rig.run(until=lambda k: k.mode is Mode.TRACK, limit=20000)
+    assert k.motion == "tool_move" and k.aborted_moves == 1 and k.refused_plans == 0
+    assert [kind for _, kind, _ in k.events].count("joint_move") == 1
+
+
+def test_a_plan_after_homing_to_a_singular_posture_is_refused_in_time(cfg, model):
+    """The start posture singular (the tool Jacobian's sigma_min ~1e-5, within the joint
+    limits): the homing move gets there (TRACK), then the plan is refused into a joint hold
+    where the arm is (HOLD), the change of mode told at that tick's time."""
+    from tests.test_tick_account import _plan, _told
+
+    posture = np.array(cfg.postures["home"], float)
+    posture[[1, 2, 4]] = 1.5, -0.5, -0.75
+    rig = Rig(cfg, model, plan=_plan(cfg), start_posture="home")
+    k = rig.tick
+    k.postures["home"] = posture
+    rig.run(until=lambda k: k.refused_plans == 1, limit=20000)
+    assert k.mode is Mode.HOLD and k.hold_kind == "joint" and k.homings == 1
+    t, old, new, reason = k.modes.history[-1]
+    assert (t, old, new) == (k.t, Mode.TRACK, Mode.HOLD) and reason.startswith("joint hold: ")
+    _told(k)
