@@ -128,6 +128,8 @@ def run_rate(cfg: Any, rate_hz: float, seconds: float, telemetry: bool | None,
         "wake_p99_le_half_bare": (r["p99_us"] or 0) <= 0.5 * r["bare_p99_us"],
         "overruns_le_1e-4": s["overruns"] / ticks <= 1e-4,
         "compute_p99_le_40pct": (r["compute_p99_us"] or 0) <= 0.4 * period_us,
+        # the compiled core's goal (issue 13): a fifth of the period
+        "compute_p99_le_20pct": (r["compute_p99_us"] or 0) <= 0.2 * period_us,
     }
     return r
 
