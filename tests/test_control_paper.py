@@ -23,7 +23,7 @@ from tests.test_control import _evaluate
 from uvmsd.config import load_config
 from uvmsd.control import StateEstimate, ToolReference, make_controller
 from uvmsd.control.settings import ControlSettings as Settings
-from uvmsd.model import ModelData, build_model, forward_dynamics
+from uvmsd.model import ModelData, build_model, evaluate, forward_dynamics
 from uvmsd.model.kinematics import J_v, J_v_dot, J_v_inv
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -298,8 +298,13 @@ def test_the_reaction_feedforward_keeps_the_start_attitude_and_the_start_posture
     moved = StateEstimate(tilted.eta, est.nu, q1, est.qdot)
     c.update_slow(0.04, moved, data)
     zero, work = np.zeros(model.nv), ModelData(model)
-    want = (sigma_m(model, work, configuration(est.eta, q1), zero, zero)
-            - sigma_m(model, work, configuration(est.eta, est.q), zero, zero))
+
+    def at_rest(q: np.ndarray) -> np.ndarray:
+        qpin = configuration(est.eta, q)
+        evaluate(model, work, qpin, zero)  # sigma_m reads the CB Jacobians of the evaluation
+        return sigma_m(model, work, qpin, zero, zero)
+
+    want = at_rest(q1) - at_rest(est.q)
     assert np.abs(want).max() > 0.1  # N, N m: the arm's weight moved
     np.testing.assert_allclose(c.core.static_change, want, atol=1e-12)
     off = make_controller("no_damping", model, Settings(K_v=(40.0,) * 6))  # no feed-forward:

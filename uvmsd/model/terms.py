@@ -154,7 +154,8 @@ def sigma_m(
     """Interaction wrench ``sigma_m = [sigma_f; sigma_n]`` of Eqs. 41-42, body axes at the
     body origin: the wrench the vehicle must apply to the arm to move it as ``mu_dot`` says
     (the base force of a fixed-base Newton-Euler pass of the arm driven by the vehicle motion),
-    weight, buoyancy and the arm's water forces included."""
+    weight, buoyancy and the arm's water forces included. ``data`` must hold the evaluation
+    at ``qpin``, ``mu`` (its water velocities and CB Jacobians: NaN when there is none)."""
     rigid = model.rigid
     work = rigid.createData()
     pin.rnea(rigid, work, qpin, mu, mu_dot)
