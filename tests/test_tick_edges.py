@@ -1,6 +1,8 @@
 """Edges of the daemon's tick that `make mutate` showed untested: a non-finite reference met by
 the one-call fast tick (fresh inputs, no slow task due), the joint brake's budget where a
-joint has little or no torque left, a homing retry that finds the arm at its posture.
+joint has little or no torque left, a homing retry that finds the arm at its posture, the
+end of a homing move at a singular posture with and without a plan, a velocity estimate gone
+non-finite.
 Socket-free, lock-step."""
 
 from __future__ import annotations
@@ -99,3 +101,52 @@ def test_a_plan_after_homing_to_a_singular_posture_is_refused_in_time(cfg, model
     t, old, new, reason = k.modes.history[-1]
     assert (t, old, new) == (k.t, Mode.TRACK, Mode.HOLD) and reason.startswith("joint hold: ")
     _told(k)
+
+
+def test_homing_without_a_plan_to_a_singular_posture_ends_in_a_joint_hold_in_time(cfg, model):
+    """No plan: the end of the homing move settles the arm; at a singular posture that is the
+    joint hold (not the tool hold), the change of mode to HOLD told at that tick's time."""
+    from tests.test_tick_account import _told
+
+    posture = np.array(cfg.postures["home"], float)
+    posture[[1, 2, 4]] = 1.5, -0.5, -0.75  # sigma_min ~1e-5, as above
+    rig = Rig(cfg, model, start_posture="home")
+    k = rig.tick
+    k.postures["home"] = posture
+    rig.run(until=lambda k: k.homings == 1 and k.mode is Mode.HOLD, limit=20000)
+    assert k.hold_kind == "joint" and k.refused_plans == 0
+    assert [kind for _, kind, _ in k.events].count("posture_reached") == 1
+    t, old, new, reason = k.modes.history[-1]
+    assert (t, old, new) == (k.t, Mode.TRACK, Mode.HOLD) and reason.startswith("joint hold: ")
+    _told(k)
+
+
+class _NanVelocity:
+    """The step's estimator with a defect: its velocity estimate reads NaN (its position
+    estimate and everything else as the real one's)."""
+
+    def __init__(self, estimator):
+        self._estimator = estimator
+
+    def __getattr__(self, name):
+        return getattr(self._estimator, name)
+
+    @property
+    def nu(self):
+        return np.full(6, np.nan)
+
+
+def test_a_non_finite_velocity_estimate_with_a_finite_position_faults(cfg, model):
+    """The daemon's check of the estimate covers ``nu`` as well as ``eta``: a velocity
+    estimate gone non-finite (a defect; the estimator rejects non-finite messages) faults
+    at that tick with the safe action, on the one-call fast tick."""
+    rig = Rig(cfg, model).run(until=lambda k: k.mode is Mode.HOLD)
+    k = rig.tick
+    rig.run(until=lambda k: rig.i % cfg.loop.slow_every == 1)
+    assert k.step.fusable and not k.joints
+    k.step.estimator = _NanVelocity(k.step.estimator)
+    assert np.isfinite(k.step.estimator.eta).all()
+    rig.run(1)
+    assert k.mode is Mode.FAULT and k.fault_reason == "non-finite vehicle estimate"
+    assert k.flags & Flag.NON_FINITE and k.flags & Flag.SAFE_ACTION
+    assert np.isfinite(rig.cmd.tau_m).all()
