@@ -2,7 +2,7 @@
 the one-call fast tick (fresh inputs, no slow task due), the joint brake's budget where a
 joint has little or no torque left, a homing retry that finds the arm at its posture, the
 end of a homing move at a singular posture with and without a plan, a velocity estimate gone
-non-finite.
+non-finite, a reset whose move back inside the limits ruckig refuses.
 Socket-free, lock-step."""
 
 from __future__ import annotations
@@ -150,3 +150,37 @@ def test_a_non_finite_velocity_estimate_with_a_finite_position_faults(cfg, model
     assert k.mode is Mode.FAULT and k.fault_reason == "non-finite vehicle estimate"
     assert k.flags & Flag.NON_FINITE and k.flags & Flag.SAFE_ACTION
     assert np.isfinite(rig.cmd.tau_m).all()
+
+
+def test_a_reset_whose_move_back_inside_the_limits_is_refused_keeps_the_brake(cfg, model,
+                                                                             monkeypatch):
+    """A fault reset finds a joint beyond its limit, and the move back inside cannot be
+    computed (ruckig refuses it: here every joint move is refused): the tick does not raise;
+    the arm stays in the reset's brake to rest, in HOLD."""
+    import uvmsd.daemon.tick as tick_module
+    from uvmsd.trajectory import JointBrake, JointMove, MotionError
+
+    class Refused(JointMove):
+        def __init__(self, *args, **kwargs):
+            raise MotionError("refused (test)")
+
+    stale = {"on": False}
+
+    def mutate(meas, t):
+        if stale["on"]:
+            meas.joints.stamp[1] = t - 1.0
+        return meas
+
+    q0 = np.array(cfg.postures["home"])
+    q0[3] = model.q_max[3] + 0.4  # as in test_motion: forearm roll past its limit
+    rig = Rig(cfg, model, q0=q0, mutate=mutate).run(until=lambda k: k.mode is Mode.HOLD)
+    k = rig.tick
+    stale["on"] = True
+    rig.run(until=lambda k: k.mode is Mode.FAULT)
+    stale["on"] = False
+    rig.run(5)
+    monkeypatch.setattr(tick_module, "JointMove", Refused)
+    k.command({"kind": "mode", "mode": "hold"})
+    rig.run(200)
+    assert k.mode is Mode.HOLD and k.hold_kind == "joint" and k.hold_reason == "fault reset"
+    assert isinstance(k.joint_path, JointBrake) and k.faults == 1
