@@ -2,7 +2,8 @@
 the one-call fast tick (fresh inputs, no slow task due), the joint brake's budget where a
 joint has little or no torque left, a homing retry that finds the arm at its posture, the
 end of a homing move at a singular posture with and without a plan, a velocity estimate gone
-non-finite, a reset whose move back inside the limits ruckig refuses.
+non-finite, a reset whose move back inside the limits ruckig refuses, a vehicle reset while
+stopping or after a homing move, the tick count.
 Socket-free, lock-step."""
 
 from __future__ import annotations
@@ -116,6 +117,7 @@ def test_homing_without_a_plan_to_a_singular_posture_ends_in_a_joint_hold_in_tim
     rig.run(until=lambda k: k.homings == 1 and k.mode is Mode.HOLD, limit=20000)
     assert k.hold_kind == "joint" and k.refused_plans == 0
     assert [kind for _, kind, _ in k.events].count("posture_reached") == 1
+    assert [p["then"] for _, kind, p in k.events if kind == "joint_move"] == ["hold"]
     t, old, new, reason = k.modes.history[-1]
     assert (t, old, new) == (k.t, Mode.TRACK, Mode.HOLD) and reason.startswith("joint hold: ")
     _told(k)
@@ -184,3 +186,57 @@ def test_a_reset_whose_move_back_inside_the_limits_is_refused_keeps_the_brake(cf
     rig.run(200)
     assert k.mode is Mode.HOLD and k.hold_kind == "joint" and k.hold_reason == "fault reset"
     assert isinstance(k.joint_path, JointBrake) and k.faults == 1
+
+
+def test_a_vehicle_reset_while_stopping_holds_the_tool_where_it_is_and_goes_on_stopping(
+        cfg, model):
+    """The vehicle's estimate jumps during the stop's hold: the tool is held where it is
+    now (not at the old frame's point), the mode stays STOPPING (no transition the diagram
+    refuses: STOPPING -> HOLD was tried before) and the stop finishes."""
+    resets = {"n": 0}
+
+    def mutate(meas, t):
+        meas.vehicle.resets = resets["n"]
+        return meas
+
+    rig = Rig(cfg, model, mutate=mutate).run(until=lambda k: k.mode is Mode.HOLD)
+    k = rig.tick
+    rig.run(5)
+    k.request_stop("test")
+    rig.run(2)
+    assert k.mode is Mode.STOPPING
+    resets["n"] = 1
+    rig.run(1)
+    assert k.vehicle_resets == 1 and k.mode is Mode.STOPPING and k.modes.refused == 0
+    np.testing.assert_array_equal(k.path.p0, k.step.data.p_e)
+    rig.run(until=lambda k: k.finished, limit=5000)
+    assert k.modes.refused == 0 and k.faults == 0
+
+
+def test_the_tick_count_is_the_ticks_run(cfg, model):
+    """``ticks`` (the status's count) is one per call, through STARTUP, WAIT_INPUTS and HOLD."""
+    rig = Rig(cfg, model).run(137)
+    assert rig.tick.ticks == 137 and rig.tick.mode is Mode.HOLD
+
+
+def test_a_vehicle_reset_after_a_homing_move_holds_the_tool_where_it_is(cfg, model):
+    """Homing done and the tool held (the finished joint move still the last joint path): a
+    vehicle reset holds the tool at its pose in the new estimate's frame."""
+    from uvmsd.trajectory import JointMove
+
+    resets = {"n": 0}
+
+    def mutate(meas, t):
+        meas.vehicle.resets = resets["n"]
+        return meas
+
+    rig = Rig(cfg, model, start_posture="home", mutate=mutate)
+    k = rig.tick
+    rig.run(until=lambda k: k.homings == 1 and k.motion == "tool_hold", limit=20000)
+    rig.run(50)
+    assert isinstance(k.joint_path, JointMove) and not k.joints
+    resets["n"] = 1
+    rig.run(1)
+    assert k.vehicle_resets == 1 and k.mode is Mode.HOLD and k.motion == "tool_hold"
+    np.testing.assert_array_equal(k.path.p0, k.step.data.p_e)
+    np.testing.assert_array_equal(k.path.R0, k.step.data.R_e)

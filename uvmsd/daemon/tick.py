@@ -481,14 +481,15 @@ class DaemonTick:
                 self.request_stop("trajectory done")
 
     def _settle(self, t: float, est: StateEstimate, data: ModelData, reason: str) -> None:
-        """HOLD where the arm is: the tool hold when the arm is clear, else the joint hold."""
+        """Hold where the arm is: the tool hold when the arm is clear, else the joint hold;
+        HOLD from TRACK (a capture is in HOLD already, or in STOPPING, which it leaves alone)."""
         why = arm_clear(self.model, data, est.q, self.settings.joint_position_margin,
                         self.loop.joint_hold.min_sigma)
         if why:
             self._joint_hold(t, JointHold(self._joint_start(est)[0]), why)
         else:
             self._tool_hold(data.p_e, data.R_e)
-        if self.modes.mode is not Mode.HOLD:
+        if self.modes.mode is Mode.TRACK:
             self._go(Mode.HOLD, t, reason)
 
     def _on_capture(self, t: float, est: StateEstimate, data: ModelData) -> None:
