@@ -214,9 +214,18 @@ def test_a_vehicle_reset_while_stopping_holds_the_tool_where_it_is_and_goes_on_s
 
 
 def test_the_tick_count_is_the_ticks_run(cfg, model):
-    """``ticks`` (the status's count) is one per call, through STARTUP, WAIT_INPUTS and HOLD."""
+    """``ticks`` (the status's count) is one per call, through STARTUP, WAIT_INPUTS and HOLD;
+    a tick started on inputs already fresh passes STARTUP and WAIT_INPUTS in its first call."""
+    from uvmsd.config.postures import postures
+    from uvmsd.daemon import DaemonTick
+
     rig = Rig(cfg, model).run(137)
     assert rig.tick.ticks == 137 and rig.tick.mode is Mode.HOLD
+    rig.tick = DaemonTick(model, cfg.control, cfg.loop, None, postures=postures(cfg))
+    rig.run(1)
+    assert rig.tick.mode is Mode.HOLD and rig.tick.ticks == 1
+    assert [(old, new) for _, old, new, _ in rig.tick.modes.history] == [
+        (Mode.STARTUP, Mode.WAIT_INPUTS), (Mode.WAIT_INPUTS, Mode.HOLD)]
 
 
 def test_a_vehicle_reset_after_a_homing_move_holds_the_tool_where_it_is(cfg, model):
