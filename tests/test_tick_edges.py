@@ -3,7 +3,8 @@ the one-call fast tick (fresh inputs, no slow task due), the joint brake's budge
 joint has little or no torque left, a homing retry that finds the arm at its posture, the
 end of a homing move at a singular posture with and without a plan, a velocity estimate gone
 non-finite, a reset whose move back inside the limits ruckig refuses, a vehicle reset while
-stopping or after a homing move, the tick count.
+stopping or after a homing move, the tick count, a fresh tick's status, the command and event
+queues' bounds.
 Socket-free, lock-step."""
 
 from __future__ import annotations
@@ -249,3 +250,42 @@ def test_a_vehicle_reset_after_a_homing_move_holds_the_tool_where_it_is(cfg, mod
     assert k.vehicle_resets == 1 and k.mode is Mode.HOLD and k.motion == "tool_hold"
     np.testing.assert_array_equal(k.path.p0, k.step.data.p_e)
     np.testing.assert_array_equal(k.path.R0, k.step.data.R_e)
+
+
+def test_a_fresh_tick_reports_nothing_happened(cfg, model):
+    """Before its first call a tick's status is well-formed: STARTUP, counters zero, figures
+    NaN (nothing measured), reasons empty strings, flags clear, not finished, no joint law."""
+    import math
+
+    from uvmsd.config.postures import postures
+    from uvmsd.daemon import DaemonTick
+
+    k = DaemonTick(model, cfg.control, cfg.loop, None, postures=postures(cfg))
+    assert k.mode is Mode.STARTUP and k.flags == Flag.NONE and k.motion == "tool_hold"
+    assert k.joints is False and k.finished is False and k.failed is False
+    for name in ("hold_reason", "fault_reason", "stop_reason", "hold_kind"):
+        assert getattr(k, name) == "", name
+    for name in ("ticks", "faults", "degraded_ticks", "safe_ticks", "saturated_ticks",
+                 "torque_saturated_ticks", "refused_commands", "refused_plans",
+                 "aborted_moves", "homings", "vehicle_resets", "ee_count"):
+        assert getattr(k, name) == 0 and isinstance(getattr(k, name), int), name
+    for name in ("ee_sq_sum", "ee_max", "drift_max"):
+        assert getattr(k, name) == 0.0, name
+    for name in ("ee_error", "drift", "joint_error", "stop_s", "ee_rms", "t"):
+        assert math.isnan(getattr(k, name)), name
+    assert k.cmd.tau_v is None and not np.any(k.cmd.tau_m)
+    assert k.postures["home"].dtype == float
+
+
+def test_a_command_flood_keeps_the_newest_commands_and_events_within_their_bounds(cfg, model):
+    """The queues the supervisor thread fills are bounded (a flood cannot grow the tick's
+    memory): 16 commands, the newest kept; 1,024 events, the newest kept."""
+    rig = Rig(cfg, model).run(until=lambda k: k.mode is Mode.HOLD)
+    k = rig.tick
+    for i in range(40):
+        k.command({"kind": "mode", "mode": "hold", "id": i})
+    assert len(k.commands) == 16 and [c.id for c in k.commands] == list(range(24, 40))
+    for i in range(2000):
+        k.command({"kind": "mode", "mode": "nonsense", "id": i})
+    assert len(k.events) == 1024 and k.refused_commands == 2000
+    assert k.events[-1][1] == "command_refused" and k.events[0][2]["id"] == 2000 - 1024
