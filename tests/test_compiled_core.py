@@ -185,11 +185,13 @@ def test_compiled_verlet_with_friction_converges_to_rk4():
 
 def test_hydro_jacobians_are_those_of_the_last_evaluation():
     """``data.J_hydro`` (computed on demand, not per tick) is each CB frame's LOCAL Jacobian at
-    the state of the last evaluation, whichever entry point made it, and NaN after a failed one."""
+    the state of the last evaluation, whichever entry point made it, and NaN after a failed one
+    or before any."""
     import pinocchio as pin
 
     model = build_model(random_plant(29, 6, current=True))
     data = ModelData(model)
+    assert np.isnan(data.J_hydro).all()  # no evaluation to take them from
     rng = np.random.default_rng(4)
     for call in (evaluate, dynamics, lambda m, d, qp, mu: forward_dynamics(m, d, qp, mu, mu)):
         eta, q, mu = next(states(model, rng, 1))
