@@ -4,7 +4,7 @@ joint has little or no torque left, a homing retry that finds the arm at its pos
 end of a homing move at a singular posture with and without a plan, a velocity estimate gone
 non-finite, a reset whose move back inside the limits ruckig refuses, a vehicle reset while
 stopping or after a homing move, the tick count, a fresh tick's status, the command and event
-queues' bounds.
+queues' bounds, inputs ready late.
 Socket-free, lock-step."""
 
 from __future__ import annotations
@@ -289,3 +289,21 @@ def test_a_command_flood_keeps_the_newest_commands_and_events_within_their_bound
         k.command({"kind": "mode", "mode": "nonsense", "id": i})
     assert len(k.events) == 1024 and k.refused_commands == 2000
     assert k.events[-1][1] == "command_refused" and k.events[0][2]["id"] == 2000 - 1024
+
+
+def test_inputs_ready_late_still_run_the_slow_task_at_the_capture(cfg, model):
+    """The vehicle state stale for the first 14 ticks: HOLD is entered in the second block
+    of ``slow_every`` ticks, and that capture tick runs the slow task at once (the task's
+    smallest singular value known, not the restart's zero)."""
+    rig = None
+
+    def mutate(meas, t):
+        if rig.i < 14:
+            meas.vehicle.attitude_stamp = t - 10.0
+        return meas
+
+    rig = Rig(cfg, model, mutate=mutate)
+    k = rig.tick
+    rig.run(until=lambda k: k.mode is Mode.HOLD)
+    assert (rig.i - 1) // cfg.loop.slow_every == 1  # the capture's block
+    assert k.step.law.task_sigma_min > 0.05  # 0.12 at the home posture
