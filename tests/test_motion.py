@@ -686,9 +686,9 @@ def test_a_homing_move_outrun_by_a_falling_arm_is_tried_again(cfg, model):
     assert _kinds(k).count("joint_move") == 2
 
 
-def test_a_reset_that_finds_a_joint_beyond_its_limit_brings_it_back_gently(cfg, model):
-    """The simulated joints have no stops: an arm spinning under the safe action can end
-    beyond a limit; the reset moves it back inside (jerk-limited) instead of a torque step."""
+def faulted_beyond_a_limit(cfg, model) -> Rig:
+    """A rig whose forearm roll is 0.4 rad past its limit, in FAULT (a joint went stale),
+    its inputs fresh again: ready for the operator's reset."""
     stale = {"on": False}
 
     def mutate(meas, t):
@@ -697,13 +697,19 @@ def test_a_reset_that_finds_a_joint_beyond_its_limit_brings_it_back_gently(cfg, 
         return meas
 
     q0 = np.array(cfg.postures["home"])
-    q0[3] = model.q_max[3] + 0.4  # forearm roll 0.4 rad past its limit
+    q0[3] = model.q_max[3] + 0.4
     rig = Rig(cfg, model, q0=q0, mutate=mutate).run(until=lambda k: k.mode is Mode.HOLD)
-    k = rig.tick
     stale["on"] = True
     rig.run(until=lambda k: k.mode is Mode.FAULT)
     stale["on"] = False
-    rig.run(5)
+    return rig.run(5)
+
+
+def test_a_reset_that_finds_a_joint_beyond_its_limit_brings_it_back_gently(cfg, model):
+    """The simulated joints have no stops: an arm spinning under the safe action can end
+    beyond a limit; the reset moves it back inside (jerk-limited) instead of a torque step."""
+    rig = faulted_beyond_a_limit(cfg, model)
+    k = rig.tick
     k.command({"kind": "mode", "mode": "hold"})
     rig.run(1)
     assert k.hold_kind == "joint" and k.motion == "joint_move"

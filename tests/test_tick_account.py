@@ -100,13 +100,19 @@ def test_every_fault_is_counted_and_told_at_its_tick(cfg, model):
     _told(k)
 
 
-def test_every_vehicle_reset_is_counted_and_a_move_is_held_each_time(cfg, model):
+def _vehicle_resets():
+    """A ``Rig`` mutation reporting ``resets["n"]`` as the driver's count of vehicle resets."""
     resets = {"n": 0}
 
     def mutate(meas, t):
         meas.vehicle.resets = resets["n"]
         return meas
 
+    return resets, mutate
+
+
+def test_every_vehicle_reset_is_counted_and_a_move_is_held_each_time(cfg, model):
+    resets, mutate = _vehicle_resets()
     rig = Rig(cfg, model, mutate=mutate).run(until=lambda k: k.mode is Mode.HOLD)
     k = rig.tick
     rig.run(5)
@@ -535,13 +541,7 @@ def test_a_fault_reset_before_the_first_hold_never_starts_the_plan_later(cfg, mo
     switch["on"] = False
     rig.run(3)
     _reset_then_tool_hold(rig)
-    resets = {"n": 0}
-
-    def vehicle_reset(meas, t):
-        meas.vehicle.resets = resets["n"]
-        return meas
-
-    rig.mutate = vehicle_reset
+    resets, rig.mutate = _vehicle_resets()
     rig.run(5)
     resets["n"] = 1
     rig.run(200)

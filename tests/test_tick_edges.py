@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from tests.test_motion import Rig
-from tests.test_tick_account import _Broken
+from tests.test_motion import Rig, faulted_beyond_a_limit
+from tests.test_tick_account import _Broken, _vehicle_resets
 from uvmsd.daemon import Flag, Mode
 
 
@@ -167,21 +167,8 @@ def test_a_reset_whose_move_back_inside_the_limits_is_refused_keeps_the_brake(cf
         def __init__(self, *args, **kwargs):
             raise MotionError("refused (test)")
 
-    stale = {"on": False}
-
-    def mutate(meas, t):
-        if stale["on"]:
-            meas.joints.stamp[1] = t - 1.0
-        return meas
-
-    q0 = np.array(cfg.postures["home"])
-    q0[3] = model.q_max[3] + 0.4  # as in test_motion: forearm roll past its limit
-    rig = Rig(cfg, model, q0=q0, mutate=mutate).run(until=lambda k: k.mode is Mode.HOLD)
+    rig = faulted_beyond_a_limit(cfg, model)
     k = rig.tick
-    stale["on"] = True
-    rig.run(until=lambda k: k.mode is Mode.FAULT)
-    stale["on"] = False
-    rig.run(5)
     monkeypatch.setattr(tick_module, "JointMove", Refused)
     k.command({"kind": "mode", "mode": "hold"})
     rig.run(200)
@@ -194,12 +181,7 @@ def test_a_vehicle_reset_while_stopping_holds_the_tool_where_it_is_and_goes_on_s
     """The vehicle's estimate jumps during the stop's hold: the tool is held where it is
     now (not at the old frame's point), the mode stays STOPPING (no transition the diagram
     refuses: STOPPING -> HOLD was tried before) and the stop finishes."""
-    resets = {"n": 0}
-
-    def mutate(meas, t):
-        meas.vehicle.resets = resets["n"]
-        return meas
-
+    resets, mutate = _vehicle_resets()
     rig = Rig(cfg, model, mutate=mutate).run(until=lambda k: k.mode is Mode.HOLD)
     k = rig.tick
     rig.run(5)
@@ -234,12 +216,7 @@ def test_a_vehicle_reset_after_a_homing_move_holds_the_tool_where_it_is(cfg, mod
     vehicle reset holds the tool at its pose in the new estimate's frame."""
     from uvmsd.trajectory import JointMove
 
-    resets = {"n": 0}
-
-    def mutate(meas, t):
-        meas.vehicle.resets = resets["n"]
-        return meas
-
+    resets, mutate = _vehicle_resets()
     rig = Rig(cfg, model, start_posture="home", mutate=mutate)
     k = rig.tick
     rig.run(until=lambda k: k.homings == 1 and k.motion == "tool_hold", limit=20000)
