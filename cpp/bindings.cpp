@@ -11,12 +11,9 @@ using namespace nb::literals;
 namespace {
 
 using uvms_nb::In;
+using uvms_nb::vec;
 using uvms_nb::view;
 using Out = nb::ndarray<double, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
-
-Eigen::Map<const uvms::Vector> vec(const In &a) {
-  return {a.data(), Eigen::Index(a.size())};
-}
 
 Eigen::Map<uvms::Vector> vec(Out &a) { return {a.data(), Eigen::Index(a.size())}; }
 

@@ -196,9 +196,9 @@ void assemble(const Model &model, Data &d, const VectorRef &q, const VectorRef &
   d.factored = false;
 }
 
-// The LOCAL Jacobians of the CB frames at the last evaluation (only the named terms read them).
 }  // namespace
 
+// The LOCAL Jacobians of the CB frames at the last evaluation (only the named terms read them).
 void hydro_jacobians(const Model &model, Data &d) {
   if (!d.ok) {  // the last evaluation failed: its kinematics are not of its state
     d.J_hydro.setConstant(kNaN);

@@ -63,6 +63,17 @@ void Disturbance::wrench(double t, Vector6 &out) const {
       out[i] += amplitude(i, k) * std::sin(omega(i, k) * t + phase(i, k));
 }
 
+namespace {
+
+// out = the encoder reading of q: the nearest multiple of the resolution (nearbyint rounds half
+// to even, as numpy's round)
+void quantize(const VectorRef &q, double resolution, Vector &out) {
+  out = (q.array() / resolution).unaryExpr([](double x) { return std::nearbyint(x); }) *
+        resolution;
+}
+
+}  // namespace
+
 Encoders::Encoders(int n, int counts_per_rev, double omega_c_)
     : resolution(2.0 * M_PI / counts_per_rev),
       omega_c(omega_c_),
@@ -72,9 +83,7 @@ Encoders::Encoders(int n, int counts_per_rev, double omega_c_)
       q_new(Vector::Zero(n)) {}
 
 void Encoders::reset(const VectorRef &q_true, double t_) {
-  // nearbyint rounds half to even, as numpy's round
-  q = (q_true.array() / resolution).unaryExpr([](double x) { return std::nearbyint(x); }) *
-      resolution;
+  quantize(q_true, resolution, q);
   qdot.setZero();
   t = t_;
 }
@@ -85,8 +94,7 @@ void Encoders::sample(const VectorRef &q_true, double t_) {
     if (std::isnan(t)) reset(q_true, t_);
     return;
   }
-  q_new = (q_true.array() / resolution).unaryExpr([](double x) { return std::nearbyint(x); }) *
-          resolution;
+  quantize(q_true, resolution, q_new);
   const double alpha = 1.0 - std::exp(-omega_c * dt);
   qdot.array() += alpha * ((q_new - q).array() / dt - qdot.array());
   q = q_new;

@@ -9,6 +9,7 @@
 namespace nb = nanobind;
 using namespace nb::literals;
 using uvms_nb::In;
+using uvms_nb::vec;
 using uvms_nb::view;
 
 namespace {
@@ -17,8 +18,6 @@ uvms::RowMatrix matrix(const In &a, std::size_t rows, const char *what) {
   if (a.ndim() != 2 || a.shape(0) != rows) throw nb::value_error(what);
   return Eigen::Map<const uvms::RowMatrix>(a.data(), rows, a.shape(1));
 }
-
-Eigen::Map<const uvms::Vector> vec(const In &a) { return {a.data(), Eigen::Index(a.size())}; }
 
 }  // namespace
 
