@@ -175,8 +175,15 @@ class SimBackend(Backend):
 
     # ------------------------------------------------------------------ real-time path
 
+    def prepare(self, t: float) -> None:
+        """Advance the plant to ``t`` (s) ahead of the tick's read (real-time): in the time the
+        loop would sleep, so the tick's compute is the daemon's alone."""
+        if self.state is not Lifecycle.FINALIZED:
+            self._advance(float(t))
+
     def read(self, t: float, dt: float) -> Measurements:
-        """Advance the plant to ``t`` (s) and return the measurements (real-time)."""
+        """Advance the plant to ``t`` (s), if :meth:`prepare` has not, and return the
+        measurements (real-time)."""
         if self.state is not Lifecycle.FINALIZED:
             self._advance(float(t))
             self.actuators.sample(self.plant.qpin[7:], self.plant.t)

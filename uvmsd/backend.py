@@ -124,6 +124,11 @@ class Backend(ABC):
         """Counters of the backend's drivers (not real-time); none by default."""
         return {}
 
+    def prepare(self, t: float) -> None:  # noqa: B027 - optional hook
+        """Work that can be done before the tick at time ``t`` (s), called by the loop as it
+        wakes for that tick, before its last spin to the deadline (real-time): nothing for
+        real hardware, which moves on by itself between ticks."""
+
     @abstractmethod
     def read(self, t: float, dt: float) -> Measurements:
         """Latest measurements at time ``t`` (real-time, never blocks)."""

@@ -2,7 +2,10 @@
 command -> record, ticked by a clock. The clock is the only thing that differs between runs:
 
 - :class:`RealTime`, the daemon's (and so the loop and HIL benches'): absolute deadlines
-  (``next += period``) on CLOCK_MONOTONIC, sleep to ``spin_us`` before the deadline, then spin.
+  (``next += period``) on CLOCK_MONOTONIC, sleep to ``spin_us`` before the deadline, let the
+  backend prepare the tick (:meth:`~uvmsd.backend.Backend.prepare`: the simulated ODIN
+  integrates its plant there, in time the loop would sleep, as a real plant moves on between
+  ticks), then spin.
   A tick that ends after the next deadline is an overrun, and deadlines lost entirely are
   skipped (counted) rather than run late one after another, so the phase of the slow task is
   kept; the backend time is the wake-up time.
@@ -36,6 +39,9 @@ class Tick(Protocol):
         ...
 
 
+Prepare = Callable[[float], None]
+"""``prepare(t)``: the backend's work before the tick at ``t`` (:meth:`Backend.prepare`)."""
+
 Record = Callable[[int, float, float], None]
 """``record(i, wake_us, compute_us)`` after tick ``i``'s write: how late it woke after its
 deadline and how long from the wake-up to the write returning (us)."""
@@ -61,10 +67,10 @@ class RealTime:
         self.i, self.deadline = 0, now + self.period_ns
         return now * 1e-9
 
-    def wait(self) -> tuple[float, int, int]:
-        """Wait for the deadline of tick ``i``: its time (s), the wake-up (ns) and how late
-        that was (ns)."""
-        woke = wait_until(self.deadline, self.spin_ns, self.now)
+    def wait(self, before: Prepare | None = None) -> tuple[float, int, int]:
+        """Wait for the deadline of tick ``i``, calling ``before(deadline s)`` ahead of the
+        last spin: its time (s), the wake-up (ns) and how late that was (ns)."""
+        woke = wait_until(self.deadline, self.spin_ns, self.now, before)
         return woke * 1e-9, woke, woke - self.deadline
 
     def advance(self, end: int, stats: TimingStats) -> None:
@@ -101,9 +107,13 @@ class LockStep:
         self.i = 0
         return 0.0
 
-    def wait(self) -> tuple[float, int, int]:
-        """Tick ``i``'s simulated time (s), the wall time now (ns), never late."""
-        return self.i * self.dt, self.now(), 0
+    def wait(self, before: Prepare | None = None) -> tuple[float, int, int]:
+        """Tick ``i``'s simulated time (s) after ``before(it)``, the wall time then (ns), never
+        late."""
+        t = self.i * self.dt
+        if before is not None:
+            before(t)
+        return t, self.now(), 0
 
     def advance(self, end: int, stats: TimingStats) -> None:
         """The next tick."""
@@ -139,7 +149,7 @@ class ControlLoop:
         try:
             while clock.running and not self._stop:
                 i = clock.i
-                t, woke, late = clock.wait()
+                t, woke, late = clock.wait(backend.prepare)
                 backend.write(t, dt, tick.tick(i, t, backend.read(t, dt)))
                 wake_us = late * 1e-3
                 if record is not None:

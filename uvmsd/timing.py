@@ -9,6 +9,7 @@ plus the exact maximum) for the exit summary. Percentiles are computed off the c
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -16,13 +17,17 @@ BIN_US = 0.1
 BINS = 200_000  # 0.1 us .. 20 ms; the last bin collects everything beyond
 
 
-def wait_until(deadline_ns: int, spin_ns: int, clock=time.monotonic_ns) -> int:
-    """Sleep until ``spin_ns`` before ``deadline_ns`` (monotonic ns), then spin to it; returns
-    the wake-up time (ns, >= the deadline). Real-time; holds the GIL only while spinning."""
+def wait_until(deadline_ns: int, spin_ns: int, clock=time.monotonic_ns,
+               before: Callable[[float], None] | None = None) -> int:
+    """Sleep until ``spin_ns`` before ``deadline_ns`` (monotonic ns), call ``before(deadline
+    s)`` when given, then spin to the deadline; returns the wake-up time (ns, >= the deadline;
+    later when ``before`` ran past it). Real-time; holds the GIL only while spinning."""
     now = clock()
     rest = deadline_ns - spin_ns - now
     if rest > 0:
         time.sleep(rest * 1e-9)
+    if before is not None:
+        before(deadline_ns * 1e-9)
     now = clock()
     while now < deadline_ns:
         now = clock()

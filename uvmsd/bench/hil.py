@@ -157,6 +157,9 @@ class LatencyProbe(Backend):
         """Message to command latencies (s)."""
         return [t - (boot + stamp) for t, stamp in self.arrivals]
 
+    def prepare(self, t: float) -> None:
+        self.inner.prepare(t)
+
     def read(self, t: float, dt: float) -> Measurements:
         return self.inner.read(t, dt)
 

@@ -18,6 +18,12 @@ watchdogs, the modes, the reference of a mission, the estimate, the model, the c
 the checks and clamps around them), lock-step on the in-process simulated ODIN flying the
 ``demo`` mission for the same ``seconds``: what the control thread spends per tick besides the
 backend's read and write.
+
+``paced_*``: the same closed loop again for ``paced_seconds``, each tick waiting first for its
+real-time deadline on the daemon's clock (:class:`~uvmsd.control_loop.RealTime`, the config's
+rate and ``loop.realtime.spin_us``), simulated time still ``i dt``: the same work as back to
+back, so ``paced_over_back_to_back`` is what sleeping between ticks costs on this machine
+(caches and branch predictors cold after the core idled, or after a virtual CPU was halted).
 """
 
 from __future__ import annotations
@@ -31,64 +37,34 @@ import numpy as np
 from ..backend import Command
 from ..control.step import ControlStep
 from ..control.types import ToolReference
+from ..control_loop import RealTime
 from ..model import ModelData, build_model, configuration, evaluate
 from ..scenario import load_scenario, scenario_plant, scenario_settings, sim_options, trajectory
+from ..timing import TimingStats
 from .timing import stats
 
 NAME = "tick"
 HELP = "one control tick (estimate + evaluate + slow/fast control) and one plant step"
 
 
-def run(cfg: Any, scenario_name: str = "wave", seconds: float = 10.0) -> dict[str, Any]:
-    """Time every tick and plant step of ``seconds`` of ``scenario_name`` (lock-step)."""
-    from sim.backend import SimBackend, passive_equilibrium
-    from sim.plant import Plant
-
+def run(cfg: Any, scenario_name: str = "wave", seconds: float = 10.0,
+        paced_seconds: float = 5.0) -> dict[str, Any]:
+    """Time every tick and plant step of ``seconds`` of ``scenario_name`` (lock-step), then
+    ``paced_seconds`` of the same run paced in real time (0 = skip)."""
     scenario = load_scenario(scenario_name)
     model = build_model(scenario_plant(cfg, scenario))
     settings = dataclasses.replace(
         scenario_settings(cfg, scenario), controller="two_time_scale", task="pose"
     )
-    q0 = np.array(scenario.initial.q, float) if scenario.initial.q else np.zeros(model.n)
-    eta0 = np.array(scenario.initial.eta, float)
-    if scenario.initial.equilibrium:
-        eta0 = passive_equilibrium(model, q0, eta0)
-    backend = SimBackend(model, sim_options(scenario, 1000.0), eta0, q0)
-    step = ControlStep(model, settings)
-    data = evaluate(model, ModelData(model), configuration(eta0, q0), np.zeros(model.nv))
-    path = trajectory(scenario.reference, data.p_e.copy(), data.R_e.copy())
-    ref = path.sample(0.0, ToolReference())
-
-    clock, cpu = time.perf_counter_ns, time.thread_time_ns
-    probe = Plant(model, backend.dt, "verlet", backend.plant.friction)
-    probe.reset(eta0, q0)
     dt = 1.0 / cfg.loop.fast_rate_hz
-    slow_every = cfg.loop.slow_every
     ticks = int(round(seconds / dt))
-    per_tick = max(1, int(round(dt / backend.dt)))
-    tick_ns, tick_cpu_ns, read_ns = np.empty(ticks), np.empty(ticks), np.empty(ticks)
-    plant_ns = np.empty((ticks, per_tick))
-    wrench = backend.thrusters.wrench if backend.thrusters is not None else None
-    with backend:
-        for i in range(ticks):
-            t = i * dt
-            t0 = clock()
-            meas = backend.read(t, dt)
-            read_ns[i] = clock() - t0
-            for k in range(per_tick):
-                t0 = clock()
-                probe.step(backend.actuators.tau, wrench)
-                plant_ns[i, k] = clock() - t0
-            path.sample(t, ref)
-            c0, t0 = cpu(), clock()
-            out = step(t, meas, ref, slow=i % slow_every == 0)
-            tick_ns[i], tick_cpu_ns[i] = clock() - t0, cpu() - c0
-            backend.write(t, dt, Command(out.tau_m, out.tau_v))
+    run_ = _Run(cfg, scenario, model, settings)
+    tick_ns, tick_cpu_ns, read_ns, plant_ns = run_.timed(ticks, probe=True)
     warm = min(100, ticks // 10)  # the first ticks warm caches and reset the controller
     tick, plant_stats = stats(tick_ns[warm:] / 1e3), stats(plant_ns[warm:].ravel() / 1e3)
     tick_cpu, read = stats(tick_cpu_ns[warm:] / 1e3), stats(read_ns[warm:] / 1e3)
     daemon = stats(daemon_tick_ns(cfg, ticks)[5 * warm:] / 1e3)  # past the start-up modes
-    return {
+    out = {
         "tick_median_us": tick["median_us"],
         "tick_p99_us": tick["p99_us"],
         "tick_cpu_median_us": tick_cpu["median_us"],
@@ -105,8 +81,82 @@ def run(cfg: Any, scenario_name: str = "wave", seconds: float = 10.0) -> dict[st
         "controller": settings.controller,
         "task": settings.task,
         "fast_rate_hz": cfg.loop.fast_rate_hz,
-        "faults": step.law.fault_count,
+        "faults": run_.step.law.fault_count,
     }
+    paced_ticks = int(round(paced_seconds / dt))
+    if paced_ticks > 0:
+        clock = RealTime(cfg.loop.fast_rate_hz, cfg.loop.realtime.spin_us)
+        paced = _Run(cfg, scenario, model, settings)
+        p_tick, _, p_read, _ = paced.timed(paced_ticks, clock=clock)
+        p_warm = min(100, paced_ticks // 10)
+        p_tick, p_read = stats(p_tick[p_warm:] / 1e3), stats(p_read[p_warm:] / 1e3)
+        out.update(
+            paced_tick_median_us=p_tick["median_us"], paced_tick_p99_us=p_tick["p99_us"],
+            paced_sim_read_median_us=p_read["median_us"], paced_sim_read_p99_us=p_read["p99_us"],
+            paced_ticks=paced_ticks - p_warm, paced_spin_us=cfg.loop.realtime.spin_us,
+            paced_over_back_to_back=round(p_tick["median_us"] / tick["median_us"], 2),
+        )
+    return out
+
+
+class _Run:
+    """The bench's closed loop: ``scenario`` lock-step on the simulated ODIN with the shared
+    control step, each tick and backend read timed."""
+
+    def __init__(self, cfg: Any, scenario: Any, model: Any, settings: Any):
+        from sim.backend import SimBackend, passive_equilibrium
+
+        q0 = np.array(scenario.initial.q, float) if scenario.initial.q else np.zeros(model.n)
+        eta0 = np.array(scenario.initial.eta, float)
+        if scenario.initial.equilibrium:
+            eta0 = passive_equilibrium(model, q0, eta0)
+        self.eta0, self.q0 = eta0, q0
+        self.backend = SimBackend(model, sim_options(scenario, 1000.0), eta0, q0)
+        self.step = ControlStep(model, settings)
+        data = evaluate(model, ModelData(model), configuration(eta0, q0), np.zeros(model.nv))
+        self.path = trajectory(scenario.reference, data.p_e.copy(), data.R_e.copy())
+        self.model, self.dt, self.slow_every = model, 1.0 / cfg.loop.fast_rate_hz, \
+            cfg.loop.slow_every
+
+    def timed(self, ticks: int, probe: bool = False, clock: RealTime | None = None
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Wall and thread-CPU ns of each tick, wall ns of each read and (with ``probe``) of
+        each plant step of a probe plant stepped alongside; with ``clock`` each tick waits for
+        its real-time deadline first (the simulated time still advances by ``dt`` a tick)."""
+        from sim.plant import Plant
+
+        backend, step, path, dt = self.backend, self.step, self.path, self.dt
+        now, cpu = time.perf_counter_ns, time.thread_time_ns
+        per_tick = max(1, int(round(dt / backend.dt)))
+        tick_ns, tick_cpu_ns, read_ns = np.empty(ticks), np.empty(ticks), np.empty(ticks)
+        plant_ns = np.empty((ticks, per_tick if probe else 0))
+        plant = Plant(self.model, backend.dt, "verlet", backend.plant.friction)
+        plant.reset(self.eta0, self.q0)
+        wrench = backend.thrusters.wrench if backend.thrusters is not None else None
+        ref = path.sample(0.0, ToolReference())
+        lag = TimingStats(1)
+        if clock is not None:
+            clock.start()
+        with backend:
+            for i in range(ticks):
+                if clock is not None:
+                    clock.wait()
+                t = i * dt
+                t0 = now()
+                meas = backend.read(t, dt)
+                read_ns[i] = now() - t0
+                for k in range(plant_ns.shape[1]):
+                    t0 = now()
+                    plant.step(backend.actuators.tau, wrench)
+                    plant_ns[i, k] = now() - t0
+                path.sample(t, ref)
+                c0, t0 = cpu(), now()
+                out = step(t, meas, ref, slow=i % self.slow_every == 0)
+                tick_ns[i], tick_cpu_ns[i] = now() - t0, cpu() - c0
+                backend.write(t, dt, Command(out.tau_m, out.tau_v))
+                if clock is not None:
+                    clock.advance(clock.now(), lag)
+        return tick_ns, tick_cpu_ns, read_ns, plant_ns
 
 
 def daemon_tick_ns(cfg: Any, ticks: int) -> np.ndarray:
@@ -136,13 +186,15 @@ def daemon_tick_ns(cfg: Any, ticks: int) -> np.ndarray:
 def add_arguments(parser: Any) -> None:
     parser.add_argument("--scenario", default="wave", help="scenario to run (default wave)")
     parser.add_argument("--seconds", type=float, default=10.0, help="simulated seconds")
+    parser.add_argument("--paced-seconds", type=float, default=5.0,
+                        help="then the same run paced in real time (default 5, 0 = skip)")
 
 
 def main(args: Any, cfg: Any) -> int:
     """Print the figures (a line, or one JSON object)."""
     import json
 
-    result = run(cfg, args.scenario, args.seconds)
+    result = run(cfg, args.scenario, args.seconds, args.paced_seconds)
     if args.json:
         print(json.dumps(result))
         return 0
@@ -155,4 +207,9 @@ def main(args: Any, cfg: Any) -> int:
         f"{r['sim_read_median_us']} µs, p99 {r['sim_read_p99_us']} µs; the daemon's tick "
         f"(demo mission) median {r['daemon_tick_median_us']} µs, p99 {r['daemon_tick_p99_us']} µs"
     )
+    if "paced_tick_median_us" in r:
+        print(f"paced at {r['fast_rate_hz']:g} Hz (spin {r['paced_spin_us']:g} µs): tick median "
+              f"{r['paced_tick_median_us']} µs, p99 {r['paced_tick_p99_us']} µs "
+              f"({r['paced_over_back_to_back']}x back to back); a sim read median "
+              f"{r['paced_sim_read_median_us']} µs, p99 {r['paced_sim_read_p99_us']} µs")
     return 0
