@@ -57,6 +57,24 @@ def test_daemon_runs_a_mission_in_real_time_and_summarises(cfg):
     assert gc.isenabled()  # thawed for the caller
 
 
+def test_the_first_status_goes_out_before_the_loop_starts(cfg, monkeypatch):
+    """The telemetry queue starts its feeder thread on its first message (holding the GIL for
+    milliseconds): that message is sent before the control thread starts, not while it ticks."""
+    from uvmsd.daemon import daemon as daemon_module
+    from uvmsd.daemon.link import NullLink
+
+    seen: list[tuple[str, int]] = []
+
+    class Link(NullLink):
+        def status(self, d: dict) -> None:
+            seen.append((d["mode"], d_.tick.ticks))
+
+    monkeypatch.setattr(daemon_module, "open_link", lambda *a, **k: (Link("test"), "test"))
+    d_ = Daemon(cfg, RunOptions(duration=0.2, telemetry=False, signals=False))
+    d_.run()
+    assert seen and seen[0] == ("STARTUP", 0)
+
+
 def test_a_scenario_run_whose_move_is_aborted_ends_failed(cfg):
     """`uvmsd run --scenario` ends when its move is aborted (here by an abort bound of 0.1 mm,
     which the first ticks of tracking pass), exit code 1 with the reason, instead of holding

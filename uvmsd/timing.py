@@ -52,6 +52,9 @@ class TimingStats:
         self.skipped = 0
         self.wake_max = 0.0
         self.compute_max = 0.0
+        # numpy imports part of itself on the first percentile, holding the GIL for ~5 ms: here,
+        # before any loop starts, not in the supervisor's first status while the loop ticks
+        np.percentile(self.wake[:1], (50, 99))
 
     def record(self, wake_us: float, compute_us: float) -> None:
         """One tick (real-time)."""

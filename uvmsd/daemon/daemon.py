@@ -218,6 +218,10 @@ class Daemon:
             if loop.realtime.gc_freeze:
                 self.reports.append(rt.freeze_gc())
                 gc_frozen = True
+            # the first status before the loop starts: the telemetry queue starts its feeder
+            # thread on its first message, which holds the GIL for ~4 ms the first ticks would
+            # wait for
+            self.link.status(self.status_dict())
             t_start = time.monotonic()
             ex.start()
             ex.started.wait(5.0)
