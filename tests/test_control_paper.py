@@ -279,7 +279,9 @@ def test_reaction_feedforward_sends_the_arms_reaction(model):
 def test_the_reaction_feedforward_keeps_the_start_attitude_and_the_start_posture_as_zero(model):
     """The static part fed forward is the change of ``sigma_m`` at rest since the first slow
     tick, both evaluated at the attitude of that tick: a later tilt with the arm where it was
-    changes nothing; a new posture changes it by ``sigma_m(eta_0, q) - sigma_m(eta_0, q_0)``."""
+    changes nothing; a new posture changes it by ``sigma_m(eta_0, q) - sigma_m(eta_0, q_0)``.
+    Each slow tick gets the model evaluated at its own moving state, as in a run: the water's
+    forces on the moving arm are no part of the static change."""
     from uvmsd.model import configuration
     from uvmsd.model.terms import sigma_m
 
@@ -292,11 +294,11 @@ def test_the_reaction_feedforward_keeps_the_start_attitude_and_the_start_posture
     np.testing.assert_array_equal(c.core.static_change, np.zeros(6))
     tilted = StateEstimate(est.eta + np.array([0.3, 0, 0, 0.2, -0.15, 0.4]), est.nu, est.q,
                            est.qdot)
-    c.update_slow(0.02, tilted, data)
+    c.update_slow(0.02, tilted, _evaluate(model, tilted)[0])
     np.testing.assert_allclose(c.core.static_change, np.zeros(6), atol=1e-12)
     q1 = est.q + np.array([0.3, -0.2, 0.25, 0.0, 0.1, 0.0])
-    moved = StateEstimate(tilted.eta, est.nu, q1, est.qdot)
-    c.update_slow(0.04, moved, data)
+    moved = StateEstimate(tilted.eta, 2.0 * est.nu, q1, -est.qdot)
+    c.update_slow(0.04, moved, _evaluate(model, moved)[0])
     zero, work = np.zeros(model.nv), ModelData(model)
 
     def at_rest(q: np.ndarray) -> np.ndarray:

@@ -333,6 +333,16 @@ def test_sigma_m(seed, current):
     close(sigma + vehicle, full[:6], scale=np.abs(full).max())
 
 
+def test_sigma_m_refuses_the_data_of_another_configuration():
+    """Its water forces and CB Jacobians are the evaluation's: with data evaluated elsewhere
+    the wrench would mix two states (the reaction feed-forward's static part once did)."""
+    c = case(SEEDS[0])
+    other = c.qpin.copy()
+    other[7] += 0.1
+    with pytest.raises(ValueError, match="another configuration"):
+        terms.sigma_m(c.model, c.data, other, c.mu, c.mu_dot)
+
+
 # ------------------------------------------------------------------ rigid case vs Pinocchio
 
 

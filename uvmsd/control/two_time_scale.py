@@ -38,7 +38,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from uvmsd.model import ModelData, UvmsModel, _core, configuration
+from uvmsd.model import ModelData, UvmsModel, _core, configuration, evaluate
 from uvmsd.model.terms import CouplingMargin, sigma_m
 
 from .base import as6, safe_output
@@ -119,6 +119,7 @@ class TwoTimeScaleController:
         self._python_faults = 0  # with _core_faults_then, the core's count then (set by _fault)
         self._static_0 = np.full(6, np.nan)  # sigma_m at rest at the first fresh slow tick
         self._eta_0 = np.zeros(6)  # the vehicle pose then
+        self._rest, self._zero = ModelData(model), np.zeros(model.nv)  # sigma_m's evaluation
 
     # ------------------------------------------------------------------ held terms, counters
 
@@ -175,7 +176,7 @@ class TwoTimeScaleController:
         s = self.settings
         try:
             if s.reaction_feedforward and estimate.vehicle_age <= s.max_prediction:
-                self.core.static_change[:] = self._static_change(estimate, data)
+                self.core.static_change[:] = self._static_change(estimate)
             self.core.slow(t, estimate.eta, estimate.nu, estimate.q, estimate.qdot,
                            estimate.vehicle_age, data.core)
         except Exception as e:  # real-time path: a status, never a raise
@@ -217,7 +218,7 @@ class TwoTimeScaleController:
             joint_limited=limited, u_slow_active=active,
         )
 
-    def _static_change(self, estimate: StateEstimate, data: ModelData) -> np.ndarray:
+    def _static_change(self, estimate: StateEstimate) -> np.ndarray:
         """How much the arm's weight and buoyancy wrench on the vehicle (``sigma_m`` of
         Eqs. 41-42 at rest, at the attitude of the start) has changed with the posture since
         the first fresh slow tick (N, N m, body axes): the hull's hydrostatics carry the trim
@@ -225,9 +226,12 @@ class TwoTimeScaleController:
         that of the start: the arm's weight is part of the vehicle's righting moment, kept."""
         if not np.isfinite(self._static_0).all():
             self._eta_0[:] = estimate.eta
-        zero = np.zeros(self.model.nv)
+        zero = self._zero
         qpin = configuration(self._eta_0, estimate.q)
-        static = sigma_m(self.model, data, qpin, zero, zero)
+        # at rest: the model evaluated at (qpin, 0), not the tick's (its water forces on the
+        # moving arm, fed forward as if static, made the vehicle drift twice as much)
+        rest = evaluate(self.model, self._rest, qpin, zero)
+        static = sigma_m(self.model, rest, qpin, zero, zero)
         if not np.isfinite(self._static_0).all():
             self._static_0[:] = static
         return static - self._static_0

@@ -155,7 +155,10 @@ def sigma_m(
     body origin: the wrench the vehicle must apply to the arm to move it as ``mu_dot`` says
     (the base force of a fixed-base Newton-Euler pass of the arm driven by the vehicle motion),
     weight, buoyancy and the arm's water forces included. ``data`` must hold the evaluation
-    at ``qpin``, ``mu`` (its water velocities and CB Jacobians: NaN when there is none)."""
+    at ``qpin``, ``mu`` (its water velocities and CB Jacobians: NaN when there is none);
+    ValueError when it was evaluated at another configuration."""
+    if not np.array_equal(data.core.q, qpin):
+        raise ValueError("sigma_m: data holds the evaluation at another configuration than qpin")
     rigid = model.rigid
     work = rigid.createData()
     pin.rnea(rigid, work, qpin, mu, mu_dot)
