@@ -346,6 +346,17 @@ def test_wait_until_and_stats():
     assert abs(run["compute_p50_us"] - 2 * np.median(samples)) <= 0.2
     w = stats.window_stats()
     assert w["wake_max_us"] == samples[-100:].max()
+    window = np.roll(stats.wake, -(stats.count % 100))  # the ring's order does not matter
+    np.testing.assert_allclose([w["wake_p50_us"], w["wake_p99_us"]],
+                               np.percentile(window, (50, 99)), rtol=1e-12)
+    np.testing.assert_allclose([w["compute_p50_us"], w["compute_p99_us"]],
+                               np.percentile(2 * samples[-100:], (50, 99)), rtol=1e-12)
+    for n in (1, 2, 3):  # the first ticks of a run
+        few = TimingStats(window=100)
+        for x in samples[:n]:
+            few.record(x, x)
+        np.testing.assert_allclose(few.window_stats()["wake_p99_us"],
+                                   np.percentile(samples[:n], 99), rtol=1e-12)
     assert percentiles(samples)["p50_us"] == pytest.approx(np.median(samples))
     stats.record(-3.0, 1e9)  # early or absurd values land in the end bins, never raise
     assert stats.run_stats()["compute_max_us"] == 1e9

@@ -79,11 +79,11 @@ class TimingStats:
                                               "compute_p50_us", "compute_p99_us",
                                               "compute_max_us")}
         wake, compute = self.wake[:n].copy(), self.compute[:n].copy()
-        w50, w99 = np.percentile(wake, (50, 99))
-        c50, c99 = np.percentile(compute, (50, 99))
-        return {"wake_p50_us": float(w50), "wake_p99_us": float(w99),
-                "wake_max_us": float(wake.max()), "compute_p50_us": float(c50),
-                "compute_p99_us": float(c99), "compute_max_us": float(compute.max())}
+        w50, w99 = _p50_p99(wake)
+        c50, c99 = _p50_p99(compute)
+        return {"wake_p50_us": w50, "wake_p99_us": w99,
+                "wake_max_us": float(wake.max()), "compute_p50_us": c50,
+                "compute_p99_us": c99, "compute_max_us": float(compute.max())}
 
     def run_stats(self) -> dict[str, float]:
         """p50/p99/max over the whole run (us, 0.1 us resolution; not real-time)."""
@@ -95,6 +95,19 @@ class TimingStats:
             "compute_p99_us": _hist_percentile(self.compute_hist, 99),
             "compute_max_us": self.compute_max,
         }
+
+
+def _p50_p99(a: np.ndarray) -> tuple[float, float]:
+    """The 50th and 99th percentiles of ``a`` (linearly interpolated, as ``np.percentile``),
+    partitioning ``a`` in place: ~6x cheaper than ``np.percentile``, whose ~0.2 ms per 10,000
+    samples the supervisor holds the GIL for while the control thread may be waking."""
+    last = len(a) - 1
+    pos = (0.5 * last, 0.99 * last)
+    lo = [int(h) for h in pos]
+    a.partition(sorted({k for i in lo for k in (i, min(i + 1, last))}))
+    p50, p99 = (float(a[i] + (h - i) * (a[min(i + 1, last)] - a[i]))
+                for i, h in zip(lo, pos, strict=True))
+    return p50, p99
 
 
 def _hist_percentile(hist: np.ndarray, p: float) -> float:
