@@ -115,8 +115,8 @@ class _Run:
         self.step = ControlStep(model, settings)
         data = evaluate(model, ModelData(model), configuration(eta0, q0), np.zeros(model.nv))
         self.path = trajectory(scenario.reference, data.p_e.copy(), data.R_e.copy())
-        self.model, self.dt, self.slow_every = model, 1.0 / cfg.loop.fast_rate_hz, \
-            cfg.loop.slow_every
+        self.model, self.slow_every = model, cfg.loop.slow_every
+        self.dt = 1.0 / cfg.loop.fast_rate_hz
 
     def timed(self, ticks: int, probe: bool = False, clock: RealTime | None = None
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
