@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from sim.backend import SimBackend, passive_equilibrium
+from sim.backend import SimBackend
 
 from .backend import Command
 from .control.linalg import so3_log, wrap_angle
@@ -98,10 +98,7 @@ def run(
     settings = scenario_settings(cfg, scenario, controller)
     if settings_changes:
         settings = dataclasses.replace(settings, **settings_changes)
-    q0 = np.zeros(model.n) if not scenario.initial.q else np.array(scenario.initial.q, float)
-    eta0 = np.array(scenario.initial.eta, float)
-    if scenario.initial.equilibrium:
-        eta0 = passive_equilibrium(model, q0, eta0)
+    eta0, q0 = scenario.initial.state(model)
     backend = SimBackend(model, sim_options(scenario, plant_rate_hz), eta0, q0)
     step = ControlStep(model, settings)
 

@@ -42,6 +42,20 @@ class Initial(Section):
         if self.q:
             yield from joint_angle_issues(self.q, against.manipulator, ("q",))
 
+    def state(self, model: Any, q_default: Any = None) -> tuple[np.ndarray, np.ndarray]:
+        """``(eta0, q0)`` on ``model``: ``q`` (else ``q_default``, else zero) and ``eta``, its
+        roll and pitch those of the passive vehicle at rest with ``equilibrium``."""
+        from sim.backend import passive_equilibrium
+
+        if self.q:
+            q0 = np.array(self.q, float)
+        else:
+            q0 = np.zeros(model.n) if q_default is None else np.array(q_default, float)
+        eta0 = np.array(self.eta, float)
+        if self.equilibrium:
+            eta0 = passive_equilibrium(model, q0, eta0)
+        return eta0, q0
+
 
 @section
 class Reference(Section):

@@ -52,9 +52,6 @@ class TimingStats:
         self.skipped = 0
         self.wake_max = 0.0
         self.compute_max = 0.0
-        # numpy imports part of itself on the first percentile, holding the GIL for ~5 ms: here,
-        # before any loop starts, not in the supervisor's first status while the loop ticks
-        np.percentile(self.wake[:1], (50, 99))
 
     def record(self, wake_us: float, compute_us: float) -> None:
         """One tick (real-time)."""
@@ -100,7 +97,8 @@ class TimingStats:
 def _p50_p99(a: np.ndarray) -> tuple[float, float]:
     """The 50th and 99th percentiles of ``a`` (linearly interpolated, as ``np.percentile``),
     partitioning ``a`` in place: ~6x cheaper than ``np.percentile``, whose ~0.2 ms per 10,000
-    samples the supervisor holds the GIL for while the control thread may be waking."""
+    samples (and ~5-12 ms for its first call, which imports ``numpy.ma``) the supervisor held
+    the GIL for while the control thread woke."""
     last = len(a) - 1
     pos = (0.5 * last, 0.99 * last)
     lo = [int(h) for h in pos]

@@ -104,13 +104,9 @@ class _Run:
     control step, each tick and backend read timed."""
 
     def __init__(self, cfg: Any, scenario: Any, model: Any, settings: Any):
-        from sim.backend import SimBackend, passive_equilibrium
+        from sim.backend import SimBackend
 
-        q0 = np.array(scenario.initial.q, float) if scenario.initial.q else np.zeros(model.n)
-        eta0 = np.array(scenario.initial.eta, float)
-        if scenario.initial.equilibrium:
-            eta0 = passive_equilibrium(model, q0, eta0)
-        self.eta0, self.q0 = eta0, q0
+        self.eta0, self.q0 = eta0, q0 = scenario.initial.state(model)
         self.backend = SimBackend(model, sim_options(scenario, 1000.0), eta0, q0)
         self.step = ControlStep(model, settings)
         data = evaluate(model, ModelData(model), configuration(eta0, q0), np.zeros(model.nv))

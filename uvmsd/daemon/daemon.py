@@ -76,7 +76,7 @@ def make_backend(cfg: Any, model: Any, scenario: Any = None, mission: Mission | 
                 f"backend.kind hardware: the MAVLink + CAN backend is not available ({e})"
             ) from None
         return HardwareBackend.from_config(cfg)
-    from sim.backend import SimBackend, SimOptions, passive_equilibrium
+    from sim.backend import SimBackend, SimOptions
 
     from ..scenario import Initial, sim_options
 
@@ -87,14 +87,7 @@ def make_backend(cfg: Any, model: Any, scenario: Any = None, mission: Mission | 
         options = sim_options(scenario, options.plant_rate_hz)
     elif mission is not None and mission.initial is not None:
         initial = mission.initial
-    q_0 = cfg.control.q_0
-    if initial.q:
-        q0 = np.array(initial.q, float)
-    else:
-        q0 = np.zeros(model.n) if q_0 is None else np.array(q_0, float)
-    eta0 = np.array(initial.eta, float)
-    if initial.equilibrium:
-        eta0 = passive_equilibrium(model, q0, eta0)
+    eta0, q0 = initial.state(model, cfg.control.q_0)
     return SimBackend(model, options, eta0, q0)
 
 
