@@ -618,7 +618,9 @@ def test_shipped_missions_parse_and_run_within_limits(cfg):
             assert np.isfinite(ref.p).all()
         assert max(speeds) <= motion.max_speed * 1.001
     once = Passes(load_mission("inspect"), 0.0, np.zeros(3), np.eye(3), motion)
-    assert math.isfinite(once.end)
+    for t in np.arange(0.0, 30.0, 0.01):  # each step planned as it begins
+        once.sample(t, ToolReference())
+    assert math.isfinite(once.end) and once.end < 30.0
     assert np.allclose(once.sample(once.end + 1, ToolReference()).p, 0.0)  # back, holding
 
 

@@ -29,6 +29,7 @@ from uvmsd.trajectory import (
     JointLimits,
     JointMove,
     JointReference,
+    MotionError,
     ToolLimits,
     ToolMove,
     angular_rates,
@@ -275,6 +276,75 @@ def test_a_retarget_across_a_moving_axis_brakes_it_promptly(cfg):
     assert np.linalg.norm(s["v"], axis=1).max() <= L.speed * 1.001
 
 
+def _pass_length(mission, L) -> float:
+    """How long one pass of ``mission`` lasts (s): sampled until its last step is planned."""
+    path = Passes(dataclasses.replace(mission, repeat=1), 0.0, np.zeros(3), np.eye(3), L)
+    ref, t = ToolReference(), 0.0
+    while math.isinf(path.end):
+        path.sample(t, ref)
+        t += DT
+    return path.end
+
+
+def test_a_mission_plans_each_move_as_its_step_begins(cfg, monkeypatch):
+    """A pass plans a move when its step begins, one ruckig plan per tick at most (a whole
+    pass at once took ~0.7 ms on the control thread: an overrun at 1 kHz); its end is known
+    once the last step is planned, and the tool is held there after it."""
+    import uvmsd.daemon.mission as mission_module
+
+    L = ToolLimits.of(cfg.loop.motion)
+    planned: list[float] = []
+
+    class Counted(ToolMove):
+        def __init__(self, t0, *args, **kwargs):
+            planned.append(t0)
+            super().__init__(t0, *args, **kwargs)
+
+    monkeypatch.setattr(mission_module, "ToolMove", Counted)
+    demo = load_mission("demo")  # hold 1 s, then move, hold, move, hold, move, hold, move
+    path = Passes(dataclasses.replace(demo, repeat=1), 5.0, np.zeros(3), np.eye(3), L)
+    assert planned == [] and math.isinf(path.end)  # the first step is the 1 s hold
+    ref, per_tick = ToolReference(), []
+    for t in np.arange(5.0, 30.0, DT):
+        before = len(planned)
+        path.sample(t, ref)
+        per_tick.append(len(planned) - before)
+        if len(planned) == 1 and per_tick[-1]:
+            assert math.isclose(t, 6.0, abs_tol=DT)  # the first move: as the hold ends
+    moves = sum(s.kind == "move" for s in demo.steps)
+    assert len(planned) == moves and max(per_tick) == 1
+    assert math.isfinite(path.end) and path.end < 30.0 and not path.refused
+    assert np.allclose(path.sample(path.end + 1.0, ref).p, 0.0) and not np.any(ref.v)
+
+
+def test_a_mission_move_ruckig_refuses_ends_the_mission_holding(cfg, monkeypatch):
+    """A move the planner refuses mid-pass ends the mission where the last step left the
+    tool, and says which step."""
+    import uvmsd.daemon.mission as mission_module
+
+    L = ToolLimits.of(cfg.loop.motion)
+    calls = []
+
+    def refusing(t0, start, p1, R1, limits, duration=0.0):
+        calls.append(t0)
+        if len(calls) == 2:
+            raise MotionError("ruckig: ErrorInvalidInput")
+        return ToolMove(t0, start, p1, R1, limits, duration)
+
+    monkeypatch.setattr(mission_module, "ToolMove", refusing)
+    path = Passes(dataclasses.replace(load_mission("demo"), repeat=0), 0.0, np.zeros(3),
+                  np.eye(3), L)
+    ref = ToolReference()
+    for t in np.arange(0.0, 20.0, DT):
+        path.sample(t, ref)
+        if math.isfinite(path.end):
+            break
+    assert path.refused.startswith("step 3:") and "ErrorInvalidInput" in path.refused
+    assert t >= path.end and path.passes == 1
+    corner = np.array([0.1, 0.0, 0.0])  # where the first move (step 1) left the tool
+    assert np.allclose(path.sample(t + 5.0, ref).p, corner) and not np.any(ref.v)
+
+
 @pytest.mark.parametrize("anchor", ["vehicle", "world"])
 def test_a_mission_pass_follows_the_vehicle_drift(cfg, anchor):
     """Each pass of a repeating mission is anchored where the vehicle has drifted (``anchor:
@@ -282,9 +352,9 @@ def test_a_mission_pass_follows_the_vehicle_drift(cfg, anchor):
     boundary, where the first move takes the drift up."""
     L = ToolLimits.of(cfg.loop.motion)
     mission = dataclasses.replace(load_mission("demo"), anchor=anchor, repeat=3)
+    one = _pass_length(mission, L)
     path = Passes(mission, 0.0, np.zeros(3), np.eye(3), L)
-    first = _samples(path, 0.0, path._pass.end)
-    one = path._pass.end - 0.0
+    first = _samples(path, 0.0, one)
     drift = np.array([0.03, -0.02, 0.04])  # m: ~6 mm/s for a pass, as after homing a fallen arm
     path.follow(drift)
     second = _samples(path, one, 2 * one + 1.0)
@@ -295,7 +365,8 @@ def test_a_mission_pass_follows_the_vehicle_drift(cfg, anchor):
     both = {k: np.concatenate((first[k], second[k])) for k in ("p", "v", "a")}
     assert (np.linalg.norm(np.diff(both["a"], axis=0), axis=1) / DT).max() <= L.jerk * 1.01
     assert (np.linalg.norm(np.diff(both["p"], axis=0), axis=1) / DT).max() <= L.speed * 1.01
-    assert path.passes == 3 and math.isfinite(path.end)  # the third and last pass is built
+    _samples(path, 2 * one + 1.0, 3 * one - 0.1)  # into the last step of the third pass
+    assert path.passes == 3 and 2 * one < path.end < 3.5 * one  # the last pass, planned
     after = path.sample(path.end + 1.0, ToolReference())
     assert np.allclose(after.p, shift) and not np.any(after.v)  # back at the anchor, holding
 

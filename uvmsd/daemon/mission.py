@@ -22,7 +22,6 @@ at least ``duration`` s. Within a pass a trajectory is a pure function of the ba
 
 from __future__ import annotations
 
-import bisect
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -92,35 +91,68 @@ def load_mission(name_or_path: str, cfg: Any = None) -> Mission:
     return load_named(Mission, MISSION_DIR, name_or_path, "mission", cfg)
 
 
-class Sequence:
-    """One pass of ``(start, traj)`` segments from ``t0`` (start times relative to ``t0``, the
-    trajectories' own clocks too) lasting ``duration``; then the pose ``final`` held. ``end``
-    is the backend time (s) it ends. Sampling is O(log segments)."""
+class Pass:
+    """One pass through ``steps`` from the pose ``(p, R)`` at backend time ``t0`` (s), offsets
+    relative to the anchor ``(p0, R0)``. Each step's trajectory is planned when the step begins
+    (a move is a ruckig plan, ~0.1 ms: at most one per tick, where planning a whole pass at once
+    took ~0.7 ms, an overrun at 1 kHz), so the pass's length is known once its last step is
+    planned: ``end`` (backend s) is ``inf`` until then. After it the last pose is held. A move
+    ruckig refuses ends the pass where the last step left the tool (``refused`` says why).
+    Sample at non-decreasing times."""
 
-    def __init__(self, t0: float, segments: list[tuple[float, Trajectory]], duration: float,
-                 final: tuple[np.ndarray, np.ndarray]):
-        self.t0 = t0
-        self.starts, self.trajs = [s for s, _ in segments], [tr for _, tr in segments]
-        self.end = t0 + duration
-        self.final = Hold(final[0], final[1])
+    def __init__(self, steps: tuple[Step, ...], t0: float, p0: np.ndarray, R0: np.ndarray,
+                 p: np.ndarray, R: np.ndarray, limits: ToolLimits):
+        self.steps, self.limits = steps, limits
+        self.t0, self.p0, self.R0 = t0, p0, R0
+        self.final = Hold(np.array(p, float), np.array(R, float))  # where the planned steps end
+        self.traj: Trajectory = self.final
+        self.k = 0  # steps planned
+        self.start = self.stop = 0.0  # the present step's times relative to t0 (s)
+        self.end = math.inf
+        self.refused = ""
+        self._plan()
+
+    def _plan(self) -> None:
+        """The next step, from where the last one ends."""
+        step = self.steps[self.k]
+        self.k += 1
+        p, R = self.final.p0, self.final.R0
+        self.start = self.stop
+        if step.kind == "hold":
+            self.traj = Hold(p, R)
+            self.stop += step.duration
+        else:
+            p1 = self.p0 + step.offset
+            R1 = so3_exp(np.asarray(step.rotation)) @ self.R0
+            try:
+                move = ToolMove(self.start, at_rest(p, R), p1, R1, self.limits, step.duration)
+            except MotionError as e:
+                self.refused = f"step {self.k - 1}: {e}"
+                self.k = len(self.steps)
+            else:
+                self.traj, self.final = move, Hold(p1, R1)
+                self.stop += move.duration
+        if self.k == len(self.steps):
+            self.end = self.t0 + self.stop
 
     def sample(self, t: float, out: ToolReference) -> ToolReference:
         """The reference at time ``t`` (s)."""
+        tl = t - self.t0
+        while tl >= self.stop and self.k < len(self.steps):
+            self._plan()
         if t >= self.end:
             return self.final.sample(t, out)
-        tl = t - self.t0
-        k = max(bisect.bisect_right(self.starts, tl) - 1, 0)
-        return self.trajs[k].sample(tl, out)
+        return self.traj.sample(tl, out)
 
 
 class Passes:
     """A mission from ``t0``, pass after pass (``mission.repeat`` passes; 0 = until stopped), each
     from where the last ended; the offsets of pass ``k`` are relative to ``(p0 + shift, R0)``
     with ``shift`` the last :meth:`follow` value as the pass begins (zero for ``anchor:
-    world``). A pass is built when the last ends (its few ruckig moves, tens of microseconds
-    each: on the control thread, once per pass); sample at non-decreasing times. ``end`` is the
-    backend time (s) the last pass ends, ``inf`` until that pass is built; after it the final
-    pose is held."""
+    world``). Each :class:`Pass` plans its steps as they begin; sample at non-decreasing times.
+    ``end`` is the backend time (s) the last pass ends (or the pass with a move ruckig refused:
+    the mission ends there), ``inf`` until that pass has planned its last step; after it the
+    final pose is held."""
 
     def __init__(self, mission: Mission, t0: float, p0: np.ndarray, R0: np.ndarray,
                  limits: ToolLimits):
@@ -128,8 +160,18 @@ class Passes:
         self.p0, self.R0 = np.array(p0, float), np.array(R0, float)
         self.shift = np.zeros(3)
         self.passes = 0
-        self.end = math.inf
         self._begin(t0, self.p0, self.R0)
+
+    @property
+    def end(self) -> float:
+        """When the mission ends (backend s; ``inf`` until known)."""
+        last = self._pass
+        return last.end if self.passes == self.mission.repeat or last.refused else math.inf
+
+    @property
+    def refused(self) -> str:
+        """Why a move of the mission was refused (empty: none was)."""
+        return self._pass.refused
 
     def follow(self, drift: np.ndarray) -> None:
         """The vehicle's displacement since the mission started (m, NED), taken by the next pass
@@ -138,43 +180,31 @@ class Passes:
             self.shift[:] = drift
 
     def _begin(self, t: float, p: np.ndarray, R: np.ndarray) -> None:
-        segments, duration, p1, R1 = _pass(self.mission, self.p0 + self.shift, self.R0, p, R,
-                                           self.limits)
-        self._pass = Sequence(t, segments, duration, (p1, R1))
+        self._pass = Pass(self.mission.steps, t, self.p0 + self.shift, self.R0, p, R,
+                          self.limits)
         self.passes += 1
-        if self.passes == self.mission.repeat:
-            self.end = self._pass.end
 
     def sample(self, t: float, out: ToolReference) -> ToolReference:
         """The reference at time ``t`` (s)."""
         last = self._pass
-        if t >= last.end and self.passes != self.mission.repeat:
-            try:
-                self._begin(last.end, last.final.p0, last.final.R0)
-            except MotionError:  # ruckig refused the next pass: the mission ends holding
-                self.end = last.end
+        if t >= last.end and self.passes != self.mission.repeat and not last.refused:
+            self._begin(last.end, last.final.p0, last.final.R0)
         return self._pass.sample(t, out)
 
 
-def _pass(mission: Mission, p0: np.ndarray, R0: np.ndarray, p: np.ndarray, R: np.ndarray,
-          limits: ToolLimits) -> tuple[list[tuple[float, Trajectory]], float, np.ndarray,
-                                       np.ndarray]:
-    """One pass through the steps from the pose ``(p, R)``; offsets relative to ``(p0, R0)``;
-    times relative to the pass start."""
-    segments: list[tuple[float, Trajectory]] = []
-    t = 0.0
-    for step in mission.steps:
-        if step.kind == "hold":
-            segments.append((t, Hold(p.copy(), R.copy())))
-            t += step.duration
-            continue
-        p1 = p0 + step.offset
-        R1 = so3_exp(np.asarray(step.rotation)) @ R0
-        move = ToolMove(t, at_rest(p, R), p1, R1, limits, step.duration)
-        segments.append((t, move))
-        t += move.duration
-        p, R = p1.copy(), R1.copy()
-    return segments, t, p, R
+class TargetMove:
+    """``move`` (on its own clock from 0) from backend time ``t0`` (s), then its target held;
+    ``end`` is the backend time it ends."""
+
+    def __init__(self, t0: float, move: ToolMove):
+        self.t0, self.move, self.end = t0, move, t0 + move.duration
+        self.final = Hold(move.p1.copy(), move.R1.copy())
+
+    def sample(self, t: float, out: ToolReference) -> ToolReference:
+        """The reference at time ``t`` (s)."""
+        if t >= self.end:
+            return self.final.sample(t, out)
+        return self.move.sample(t - self.t0, out)
 
 
 @dataclass(frozen=True)
@@ -190,10 +220,9 @@ class Shifted:
 
 
 def move_to(t0: float, start: ToolReference, p1: np.ndarray, R1: np.ndarray,
-            limits: ToolLimits, duration: float = 0.0) -> Sequence:
+            limits: ToolLimits, duration: float = 0.0) -> TargetMove:
     """A jerk-limited move from the reference state ``start`` (pose, velocities and
     accelerations at ``t0``, NED: a new target taken over from the present motion) to
     ``(p1, R1)`` within ``limits``, lasting at least ``duration`` s, then holding the target.
     Raises :class:`~uvmsd.trajectory.MotionError` when it cannot be computed."""
-    move = ToolMove(0.0, start, p1, R1, limits, duration)
-    return Sequence(t0, [(0.0, move)], move.duration, (move.p1.copy(), move.R1.copy()))
+    return TargetMove(t0, ToolMove(0.0, start, p1, R1, limits, duration))

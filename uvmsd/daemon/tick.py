@@ -47,6 +47,7 @@ from ..trajectory import (
     JointReference,
     MotionError,
     ToolLimits,
+    ToolMove,
     at_rest,
 )
 from .commands import ModeCommand, ShoreCommand, TargetCommand, parse_command, refusal
@@ -171,6 +172,17 @@ class DaemonTick:
         self.drift = math.nan
         self.drift_max = 0.0
         self.stop_s = math.nan  # backend time from STOPPING to the safe action (s)
+        self._warm_planners()
+
+    def _warm_planners(self) -> None:
+        """Plan one tool move and one joint move, discarded: the planners' first calls cost
+        ~0.4 ms more than the next (ruckig's and numpy's first-call set-up), paid here rather
+        than on the control thread at the first move."""
+        n = self.model.n
+        ToolMove(0.0, at_rest(np.zeros(3), np.eye(3)), np.array([0.01, 0.0, 0.0]), np.eye(3),
+                 self.tool_limits)
+        JointMove(0.0, np.zeros(n), np.zeros(n), np.zeros(n), np.full(n, 0.01),
+                  self.joint_limits)
 
     # ------------------------------------------------------------------ other threads
 
@@ -477,6 +489,9 @@ class DaemonTick:
             follow(self.step.vehicle()[0][:3] - self._plan_origin)
         if t >= getattr(self.path, "end", math.inf):
             self._go(Mode.HOLD, t, "trajectory done")
+            refused = getattr(self.path, "refused", "")  # a mission's move ruckig refused
+            if refused:
+                self._refuse_plan(t, self.step.estimate.q, f"mission {refused}")
             if self.exit_when_done:
                 self.request_stop("trajectory done")
 
