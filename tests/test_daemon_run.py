@@ -19,7 +19,8 @@ import numpy as np
 import pytest
 
 from uvmsd.bench.procs import spawn_daemon
-from uvmsd.cli import main
+from uvmsd.cli import DEFAULT_CONFIG, main
+from uvmsd.config import ConfigError
 from uvmsd.daemon import Daemon, Executive, Notifier, RunOptions, rt
 from uvmsd.timing import TimingStats, percentiles, wait_until
 
@@ -37,6 +38,8 @@ def test_daemon_runs_a_mission_in_real_time_and_summarises(cfg):
     lines: list[str] = []
     # 3 s: the arm, unpowered until the inputs are ready, is caught by a joint move to the
     # mission's start posture first, then the mission flies
+    realtime = dataclasses.replace(cfg.loop.realtime, helper_priority=5)  # the opt-in too
+    cfg = dataclasses.replace(cfg, loop=dataclasses.replace(cfg.loop, realtime=realtime))
     d = Daemon(cfg, RunOptions(duration=3.0, mission="demo", telemetry=False, signals=False,
                                status=lines.append, log=lines.append))
     t0 = time.monotonic()
@@ -50,11 +53,14 @@ def test_daemon_runs_a_mission_in_real_time_and_summarises(cfg):
     assert s["stop_reason"] == "duration" and s["last_command_safe"]
     assert s["ticks"] > 50 and wall >= 3.0  # real time, not lock-step
     assert s["ee_rms_error_m"] < 0.05
-    assert {r["step"] for r in s["realtime"]} >= {"mlockall", "gc_freeze"}
+    assert {r["step"] for r in s["realtime"]} >= {"mlockall", "gc_freeze", "helper_fifo"}
     assert any("TRACK" in line for line in lines)  # status line and mode events
     import gc
 
     assert gc.isenabled()  # thawed for the caller
+    helper = next(r for r in s["realtime"] if r["step"] == "helper_fifo")
+    assert not helper["ok"] or helper["detail"].startswith("SCHED_FIFO priority 5")
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER  # the helper policy given back
 
 
 def test_the_first_status_goes_out_before_the_loop_starts(cfg, monkeypatch):
@@ -373,6 +379,49 @@ def test_realtime_steps_report_instead_of_failing():
     r = rt.lock_memory()
     assert r.step == "mlockall" and r.detail
     rt.unlock_memory()
+
+
+def test_helper_threads_take_fifo_below_the_control_thread_and_give_it_back():
+    """Every thread of the process (and so those they start later) SCHED_FIFO at the helper
+    priority, then back to SCHED_OTHER; a refusal (no CAP_SYS_NICE) is reported and changes
+    nothing."""
+    release = threading.Event()
+    helper = threading.Thread(target=release.wait, name="helper")
+    helper.start()
+    try:
+        r = rt.helper_threads(3)
+        assert r.step == "helper_fifo" and r.detail
+        expected = os.SCHED_FIFO if r.ok else os.SCHED_OTHER
+        assert os.sched_getscheduler(0) == expected
+        assert os.sched_getscheduler(helper.native_id) == expected
+        if r.ok:
+            assert os.sched_getparam(helper.native_id).sched_priority == 3
+            seen: list[int] = []
+            later = threading.Thread(target=lambda: seen.append(os.sched_getscheduler(0)))
+            later.start()  # started by a FIFO thread: inherits the policy
+            later.join()
+            assert seen == [os.SCHED_FIFO]
+        rt.normal_threads()
+        assert os.sched_getscheduler(0) == os.sched_getscheduler(helper.native_id) \
+            == os.SCHED_OTHER
+        assert rt.helper_threads(0).detail.startswith("off")
+        assert os.sched_getscheduler(0) == os.SCHED_OTHER
+    finally:
+        release.set()
+        helper.join()
+        rt.normal_threads()
+
+
+def test_the_helper_priority_must_be_below_the_control_thread_s(tmp_path):
+    from uvmsd.config import parse_config
+
+    text = DEFAULT_CONFIG.read_text().replace(
+        "  slow_rate_hz: 50.0",
+        "  slow_rate_hz: 50.0\n  realtime: {priority: 20, helper_priority: 20}", 1)
+    with pytest.raises(ConfigError) as e:
+        parse_config(text, "x.yaml")
+    assert "loop.realtime.helper_priority" in str(e.value) and "below priority (20)" in str(
+        e.value)
 
 
 def test_executive_skips_whole_lost_periods(cfg):

@@ -19,6 +19,12 @@ class RealtimeConfig(Section):
     priority: int = param(
         80, ge=0, le=99, doc="SCHED_FIFO priority of the control thread only (0 = normal policy)"
     )
+    helper_priority: int = param(
+        0, ge=0, le=99, doc="SCHED_FIFO priority of the daemon's other threads (supervisor, "
+        "drivers), below the control thread's: one holding the GIL is not preempted by other "
+        "processes while the control thread waits for it (0, or priority 0: normal policy; "
+        "opt-in, see docs/daemon.md)"
+    )
     lock_memory: bool = param(True, doc="mlockall(MCL_CURRENT | MCL_FUTURE) after start-up")
     cpus: tuple[int, ...] = param((), doc="CPU affinity of the control thread (empty = any)")
     gc_freeze: bool = param(
@@ -35,6 +41,11 @@ class RealtimeConfig(Section):
         0.0, ge=0, le=100000, unit="us",
         doc="sys.setswitchinterval for the process (0 = leave Python's 5 ms default)",
     )
+
+    def validate(self) -> Iterator[Issue]:
+        if self.priority > 0 and self.helper_priority >= self.priority:
+            yield Issue(("helper_priority",), f"below priority ({self.priority})",
+                        str(self.helper_priority))
 
 
 @section

@@ -197,9 +197,14 @@ class Daemon:
             for s in (signal.SIGTERM, signal.SIGINT):
                 old_handlers[s] = signal.signal(s, self._on_signal)
         old_switch = sys.getswitchinterval()
-        gc_frozen = memory_locked = False
+        gc_frozen = memory_locked = helpers_fifo = False
         try:
             self.backend.activate()
+            # the drivers' threads are running now; those started later inherit the policy
+            rtc = loop.realtime
+            helper = rtc.helper_priority if rtc.priority > 0 else 0
+            self.reports.append(rt.helper_threads(helper))
+            helpers_fifo = self.reports[-1].ok and helper > 0
             window = int(loop.stats_window_s * loop.fast_rate_hz)
             self.executive = ex = Executive(self.backend, tick, loop.fast_rate_hz, loop.realtime,
                                             self.link, window)
@@ -231,6 +236,8 @@ class Daemon:
                 rt.thaw_gc()
             if memory_locked:
                 rt.unlock_memory()
+            if helpers_fifo:
+                rt.normal_threads()
             sys.setswitchinterval(old_switch)
             rt.set_nice(nice)
             for s, h in old_handlers.items():

@@ -9,6 +9,8 @@
   ``DAEMON_NICE`` for the calling thread and every thread and process it starts later (the
   drivers' receive threads, the telemetry publisher): a joint state that waits for a CPU behind
   other work on a loaded computer reaches the control thread stale.
+- :func:`helper_threads` (before the control thread starts): SCHED_FIFO, below the control
+  thread, for the process's other threads, which take the GIL the control thread needs.
 - :func:`freeze_gc` (process, after start-up): ``gc.freeze()`` moves every object built so far
   out of the collector's reach and ``gc.disable()`` stops the cyclic collector, whose pauses are
   milliseconds; the tick creates no reference cycles, so reference counting frees everything.
@@ -25,6 +27,7 @@ import ctypes.util
 import gc
 import os
 import sys
+import threading
 from dataclasses import dataclass
 
 MCL_CURRENT, MCL_FUTURE = 1, 2
@@ -93,6 +96,40 @@ def thread_setup(priority: int, cpus: tuple[int, ...], timer_slack_ns: int) -> l
         except (OSError, AttributeError) as e:
             out.append(StepReport("timer_slack", False, getattr(e, "strerror", None) or str(e)))
     return out
+
+
+def helper_threads(priority: int) -> StepReport:
+    """SCHED_FIFO ``priority`` for every Python thread of the process now (the main thread, the
+    drivers' receive and link threads) and so for the threads they start later (not
+    real-time; once, before the control thread starts). A thread holding the GIL is then
+    never preempted by another process's work while the control thread waits for the GIL:
+    the GIL has no priority inheritance (seen with ``perf sched``: the supervisor, preempted
+    by the telemetry process it had just woken, held the control thread 775 us past its
+    deadline). :func:`normal_threads` undoes it."""
+    if priority <= 0:
+        return StepReport("helper_fifo", True, "off (loop.realtime.helper_priority 0)")
+    ids = _thread_ids()
+    try:
+        for tid in ids:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as e:
+        normal_threads()
+        why = getattr(e, "strerror", None) or str(e)
+        return StepReport("helper_fifo", False, f"{why} (raise LimitRTPRIO)")
+    return StepReport("helper_fifo", True, f"SCHED_FIFO priority {priority} for {len(ids)} "
+                      "threads")
+
+
+def normal_threads() -> None:
+    """SCHED_OTHER again for every Python thread of the process (in-process runs that return
+    to a caller)."""
+    for tid in _thread_ids():
+        with contextlib.suppress(OSError, AttributeError):
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+
+
+def _thread_ids() -> list[int]:
+    return [t.native_id for t in threading.enumerate() if t.native_id is not None]
 
 
 def raise_priority(nice: int = DAEMON_NICE) -> StepReport:
