@@ -350,12 +350,21 @@ def test_the_slow_task_and_the_arm_check_run_every_slow_every_ticks(cfg, model):
     """Over 100 ticks in HOLD the slow task runs once every ``loop.slow_every`` ticks, and a
     joint limit that closes in on the arm is seen by the next slow tick: the joint hold."""
     rig = Rig(cfg, model).to_hold()
-    k, slow = rig.tick, []
-    update_slow = k.step.law.update_slow
+    k, slow, in_one_call = rig.tick, [], []
+    update_slow, fused = k.step.law.update_slow, k.step.fused
     k.step.law.update_slow = lambda *a: (slow.append(rig.i), update_slow(*a))[1]
+
+    def counted(t, meas, ref, slow_task, joint_age=0.0):  # a slow tick in one call
+        if slow_task:
+            slow.append(rig.i)
+            in_one_call.append(rig.i)
+        return fused(t, meas, ref, slow_task, joint_age)
+
+    k.step.fused = counted
     rig.run(100)
     assert len(slow) in (100 // cfg.loop.slow_every, 100 // cfg.loop.slow_every + 1)
     assert set(np.diff(slow)) == {cfg.loop.slow_every}
+    assert in_one_call == slow  # fresh inputs: each slow tick one compiled call
     q_max = model.q_max.copy()
     q_max[0] = k.meas.joints.q[0] + 0.01  # joint 0 now within the margin of its upper limit
     k.model = dataclasses.replace(model, q_max=q_max)

@@ -73,9 +73,9 @@ def arm_clear(model: UvmsModel, data: ModelData, q: np.ndarray, margin: float,
     within ``margin`` (rad) of a limit, or the smallest singular value of the tool Jacobian's
     arm columns ``J_e,m`` (Eq. 8, ``data`` evaluated at ``q``) below ``min_sigma`` (every slow
     tick: one compiled 6 x 6 eigenvalue problem, ~4 us; numpy's SVD took 20-130 us)."""
-    near = np.flatnonzero((q - model.q_min < margin) | (model.q_max - q < margin))
-    if near.size:
-        return f"joints {near.tolist()} within {margin:g} rad of their limits"
+    near = (q - model.q_min < margin) | (model.q_max - q < margin)
+    if near.any():
+        return f"joints {np.flatnonzero(near).tolist()} within {margin:g} rad of their limits"
     sigma = _core.sigma_min(data.J_e[:, 6:])
     if not sigma >= min_sigma:
         return f"near a singularity (sigma_min {sigma:.3g} < {min_sigma:g})"

@@ -313,10 +313,10 @@ class DaemonTick:
         joint_age = float(self._age.max())
         block = i // self.slow_every
         slow = block != self._last_slow
-        if not (slow or degraded or self.joints or self._capture) and step.fusable \
+        if not (degraded or self.joints or self._capture) and step.fusable \
                 and meas.vehicle.resets == self._vehicle_resets:
-            # nothing to decide between the estimate, the model and the fast task: one call
-            return self._control_fused(t, meas, joint_age)
+            # nothing to decide between the estimate, the model and the tasks: one call
+            return self._control_fused(t, meas, joint_age, block, slow)
         est = step.state(t, meas, joint_age, self._stale_position, self._stale_attitude)
         step.estimate = est
         if not self._estimate_ok(t, est.eta, est.nu):
@@ -334,28 +334,42 @@ class DaemonTick:
             self._on_capture(t, est, data)
         self._last_slow = block
         if slow and not self.joints and self.modes.mode is not Mode.STOPPING:
-            why = arm_clear(self.model, data, est.q, 0.5 * self.settings.joint_position_margin,
-                            0.5 * self.loop.joint_hold.min_sigma)
-            if why:  # a tool hold or move would fight a limit or a singularity
-                self._joint_hold(t, self._brake(t, est, data), f"arm not clear: {why}",
-                                 "joint_hold")
+            self._arm_not_clear(t, est.q)
         if self.joints:
             return self._control_joints(t, est, data)
         return self._control_tool(t, est, data, slow, degraded)
 
-    def _control_fused(self, t: float, meas: Measurements, joint_age: float) -> bool:
-        """A fast tick of the tool-space controller in one compiled call (real-time): the
-        checks of :meth:`_control` on the estimate come after it, a fault discarding its
-        output."""
+    def _control_fused(self, t: float, meas: Measurements, joint_age: float, block: int,
+                       slow: bool) -> bool:
+        """A tick of the tool-space controller in one compiled call, the slow task too when
+        ``slow`` (real-time): the checks of :meth:`_control` come after it, a fault or an arm
+        that is not clear discarding its output (a slow tick in pieces cost 1.8x a fused
+        one, and at 1 kHz the slow ticks are the compute p99)."""
         step = self.step
         ref = self._reference(t)
         if ref is None:
             return False
-        out = step.fused(t, meas, ref, False, joint_age)
+        out = step.fused(t, meas, ref, slow, joint_age)
         eta = step.estimator.eta
         if not self._estimate_ok(t, eta, step.estimator.nu):
             return False
-        return self._tool_output(t, out, ref, eta, step.data, False)
+        self._last_slow = block
+        if slow and self.modes.mode is not Mode.STOPPING \
+                and self._arm_not_clear(t, meas.joints.q):
+            return self._control_joints(t, step.estimate, step.data)
+        return self._tool_output(t, out, ref, eta, step.data, slow)
+
+    def _arm_not_clear(self, t: float, q: np.ndarray) -> bool:
+        """The slow tick's check of the arm at the tick's joint angles ``q`` (rad) and model:
+        near a joint limit or a singularity, the joint hold (braking first) takes over; True
+        when it has."""
+        data = self.step.data
+        why = arm_clear(self.model, data, q, 0.5 * self.settings.joint_position_margin,
+                        0.5 * self.loop.joint_hold.min_sigma)
+        if why:  # a tool hold or move would fight a limit or a singularity
+            self._joint_hold(t, self._brake(t, self.step.estimate, data),
+                             f"arm not clear: {why}", "joint_hold")
+        return bool(why)
 
     def _estimate_ok(self, t: float, eta: np.ndarray, nu: np.ndarray) -> bool:
         """False after the fault of a non-finite vehicle message (the estimator rejected one
