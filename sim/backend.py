@@ -195,6 +195,8 @@ class SimBackend(Backend):
 
     def _advance(self, t: float) -> None:
         plant, dt = self.plant, self.dt
+        if self._clock_set and plant.t + 0.5 * dt > t:
+            return  # there already (the read after prepare)
         if not self._clock_set:
             plant.t = t
             self.sensors.reset(t)

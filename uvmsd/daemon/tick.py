@@ -128,8 +128,9 @@ class DaemonTick:
         self.tau_v = np.zeros(6)
         self._safe = np.zeros(n)
         self.K_safe = safe_gains(model, loop.safe_damping, self.dt)  # N m s/rad per joint
-        self._fresh = np.zeros(n, bool)
         self._age = np.zeros(n)
+        self._joint_age = math.nan  # s: the oldest joint state's age at this tick
+        self._fresh = np.zeros(n, bool)
         self.cmd = Command(self.tau, None)
         self.commands: deque[ShoreCommand] = deque(maxlen=16)
         self.events: deque[tuple[float, str, dict]] = deque(maxlen=1024)
@@ -254,8 +255,8 @@ class DaemonTick:
         w = self.loop.watchdog
         joints, vehicle = meas.joints, meas.vehicle
         np.subtract(t, joints.stamp, out=self._age)
-        np.less_equal(self._age, w.joint_timeout_ticks * self.dt, out=self._fresh)  # nan: stale
-        joints_fresh = bool(self._fresh.all())
+        self._joint_age = float(self._age.max())  # nan (a nan stamp) compares False: stale
+        joints_fresh = self._joint_age <= w.joint_timeout_ticks * self.dt
         joints_finite = finite(joints.q, joints.qdot)
         # nan stamps (never) compare False: stale
         self._stale_attitude = not t - vehicle.attitude_stamp <= w.vehicle_timeout_s
@@ -310,7 +311,7 @@ class DaemonTick:
             self.flags |= Flag.DEGRADED
             self.degraded_ticks += 1
         step = self.step
-        joint_age = float(self._age.max())
+        joint_age = self._joint_age
         block = i // self.slow_every
         slow = block != self._last_slow
         if not (degraded or self.joints or self._capture) and step.fusable \
@@ -561,7 +562,7 @@ class DaemonTick:
         if elapsed > stop.hold_s:
             s = min((elapsed - stop.hold_s) / max(stop.ramp_s, 1e-9), 1.0)
             q = meas.joints
-            safe_torque(self.loop.safe_action, q.qdot, self._fresh, self.K_safe,
+            safe_torque(self.loop.safe_action, q.qdot, self._fresh_joints(), self.K_safe,
                         self.model.tau_max, self._safe)
             self.tau *= 1.0 - s
             self.tau += s * self._safe
@@ -569,10 +570,16 @@ class DaemonTick:
                 self.tau_v *= 1.0 - s
         return True
 
+    def _fresh_joints(self) -> np.ndarray:
+        """Which joints' states are fresh at this tick (the safe action damps only those; a nan
+        age is stale)."""
+        timeout = self.loop.watchdog.joint_timeout_ticks * self.dt
+        return np.less_equal(self._age, timeout, out=self._fresh)
+
     def _safe_action(self) -> None:
         meas = self.meas
         qdot = meas.joints.qdot if meas is not None else self._safe
-        safe_torque(self.loop.safe_action, qdot, self._fresh, self.K_safe,
+        safe_torque(self.loop.safe_action, qdot, self._fresh_joints(), self.K_safe,
                     self.model.tau_max, self.tau)
         if self.settings.passive:
             self.cmd.tau_v = None
