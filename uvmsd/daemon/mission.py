@@ -94,11 +94,11 @@ def load_mission(name_or_path: str, cfg: Any = None) -> Mission:
 class Pass:
     """One pass through ``steps`` from the pose ``(p, R)`` at backend time ``t0`` (s), offsets
     relative to the anchor ``(p0, R0)``. Each step's trajectory is planned when the step begins
-    (a move is a ruckig plan, ~0.1 ms: at most one per tick, where planning a whole pass at once
-    took ~0.7 ms, an overrun at 1 kHz), so the pass's length is known once its last step is
-    planned: ``end`` (backend s) is ``inf`` until then. After it the last pose is held. A move
-    ruckig refuses ends the pass where the last step left the tool (``refused`` says why).
-    Sample at non-decreasing times."""
+    (a move is a ruckig plan, ~0.1 ms: one in a tick, unless a move has nothing to do, where
+    planning a whole pass at once took ~0.7 ms, an overrun at 1 kHz), so its length is known
+    once its last step is planned: ``end`` (backend s) is ``inf`` until then. After it the last
+    pose is held. A move ruckig refuses ends the pass where the last step left the tool
+    (``refused`` says why). Sample at non-decreasing times."""
 
     def __init__(self, steps: tuple[Step, ...], t0: float, p0: np.ndarray, R0: np.ndarray,
                  p: np.ndarray, R: np.ndarray, limits: ToolLimits):
