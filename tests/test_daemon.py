@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import types
 
 import numpy as np
 import pytest
@@ -370,6 +371,69 @@ def test_the_slow_task_and_the_arm_check_run_every_slow_every_ticks(cfg, model):
     k.model = dataclasses.replace(model, q_max=q_max)
     rig.run(cfg.loop.slow_every)
     assert k.hold_kind == "joint" and "arm not clear" in k.hold_reason
+
+
+@pytest.mark.parametrize("share, joint_hold", [(0.75, False), (0.25, True)])
+def test_the_slow_arm_check_takes_half_the_margin_and_its_tick_is_the_joint_hold_s(
+        cfg, model, share, joint_hold):
+    """The slow tick's arm check (a one-call tick) trips at half ``joint_position_margin``
+    from a limit, not beyond: a joint at 0.75 of the margin is clear, at 0.25 it is not, and the
+    tick that trips is the joint hold's already (no tool error), with a ``joint_hold`` event."""
+    rig = Rig(cfg, model).to_hold()
+    k = rig.tick
+    rig.run(cfg.loop.slow_every)
+    margin = k.settings.joint_position_margin
+    q_max = model.q_max.copy()
+    q_max[1] = k.meas.joints.q[1] + share * margin
+    k.model = dataclasses.replace(model, q_max=q_max)
+    k.events.clear()
+    if not joint_hold:
+        rig.run(2 * cfg.loop.slow_every)
+        assert not k.joints and k.hold_kind == "tool"
+        return
+    rig.run(until=lambda k: k.joints, limit=cfg.loop.slow_every)
+    assert math.isnan(k.ee_error)  # the tripping tick ran the joint law already
+    (event,) = [e for e in k.events if e[1] == "joint_hold"]
+    assert "arm not clear: joints [1]" in event[2]["reason"]
+
+
+@pytest.mark.parametrize("scale, joint_hold", [(1 / 0.75, False), (1 / 0.25, True)])
+def test_the_slow_arm_check_takes_half_the_least_singular_value(cfg, model, scale, joint_hold):
+    """The arm check's singularity bound is half ``loop.joint_hold.min_sigma``: with min_sigma
+    4/3 of the arm's smallest singular value it is clear, with 4 times it the joint hold."""
+    from uvmsd.model import _core
+
+    rig = Rig(cfg, model).to_hold()
+    k = rig.tick
+    rig.run(cfg.loop.slow_every)
+    sigma = _core.sigma_min(k.step.data.J_e[:, 6:])
+    k.loop = dataclasses.replace(k.loop, joint_hold=dataclasses.replace(
+        k.loop.joint_hold, min_sigma=scale * sigma))
+    rig.run(2 * cfg.loop.slow_every)
+    assert k.joints is joint_hold
+    if joint_hold:
+        assert "near a singularity" in k.hold_reason
+
+
+def test_a_gate_switch_on_a_later_slow_tick_is_an_event(cfg, model, monkeypatch):
+    """A slow tick in one compiled call reports Eq. 57's gate switching as the ticks in pieces
+    do (the capture's): the event comes from the tick where the law says it switched."""
+    from uvmsd.control.two_time_scale import TwoTimeScaleController
+
+    rig = Rig(cfg, model).to_hold()
+    k = rig.tick
+    rig.run(cfg.loop.slow_every)
+    switched: list[int] = []
+    monkeypatch.setattr(TwoTimeScaleController, "gate_changed", property(
+        lambda law: rig.i == switched[0] if switched else False))
+    monkeypatch.setattr(TwoTimeScaleController, "coupling", property(
+        lambda law: types.SimpleNamespace(sigma_min=0.25)))
+    rig.run(until=lambda _: rig.i % cfg.loop.slow_every == 0, limit=cfg.loop.slow_every)
+    switched.append(rig.i)  # the next tick is a slow one
+    k.events.clear()
+    rig.run(1)
+    (event,) = [e for e in k.events if e[1] == "u_slow_gate"]
+    assert event[2]["margin_m_per_rad"] == 0.25
 
 
 def test_fault_is_latched_until_a_hold_command_with_healthy_inputs(cfg, model):
