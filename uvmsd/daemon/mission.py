@@ -93,12 +93,12 @@ def load_mission(name_or_path: str, cfg: Any = None) -> Mission:
 
 class Pass:
     """One pass through ``steps`` from the pose ``(p, R)`` at backend time ``t0`` (s), offsets
-    relative to the anchor ``(p0, R0)``. Each step's trajectory is planned when the step begins
-    (a move is a ruckig plan, ~0.1 ms: one in a tick, unless a move has nothing to do, where
-    planning a whole pass at once took ~0.7 ms, an overrun at 1 kHz), so its length is known
-    once its last step is planned: ``end`` (backend s) is ``inf`` until then. After it the last
-    pose is held. A move ruckig refuses ends the pass where the last step left the tool
-    (``refused`` says why). Sample at non-decreasing times."""
+    relative to the anchor ``(p0, R0)``. Each step's trajectory is planned when the step begins:
+    a move is one ruckig plan (~0.1 ms) in that tick, where planning a whole pass at once took
+    ~0.7 ms, an overrun at 1 kHz. So the pass's length is known once its last step is planned:
+    ``end`` (backend s) is ``inf`` until then. After it the last pose is held. A move ruckig
+    refuses ends the pass where the last step left the tool (``refused`` says why). Sample at
+    non-decreasing times."""
 
     def __init__(self, steps: tuple[Step, ...], t0: float, p0: np.ndarray, R0: np.ndarray,
                  p: np.ndarray, R: np.ndarray, limits: ToolLimits):
@@ -107,7 +107,7 @@ class Pass:
         self.final = Hold(np.array(p, float), np.array(R, float))  # where the planned steps end
         self.traj: Trajectory = self.final
         self.k = 0  # steps planned
-        self.start = self.stop = 0.0  # the present step's times relative to t0 (s)
+        self.stop = 0.0  # when the present step ends, relative to t0 (s)
         self.end = math.inf
         self.refused = ""
         self._plan()
@@ -116,8 +116,7 @@ class Pass:
         """The next step, from where the last one ends."""
         step = self.steps[self.k]
         self.k += 1
-        p, R = self.final.p0, self.final.R0
-        self.start = self.stop
+        p, R, start = self.final.p0, self.final.R0, self.stop
         if step.kind == "hold":
             self.traj = Hold(p, R)
             self.stop += step.duration
@@ -125,7 +124,7 @@ class Pass:
             p1 = self.p0 + step.offset
             R1 = so3_exp(np.asarray(step.rotation)) @ self.R0
             try:
-                move = ToolMove(self.start, at_rest(p, R), p1, R1, self.limits, step.duration)
+                move = ToolMove(start, at_rest(p, R), p1, R1, self.limits, step.duration)
             except MotionError as e:
                 self.refused = f"step {self.k - 1}: {e}"
                 self.k = len(self.steps)
